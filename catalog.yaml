@@ -51,7 +51,7 @@ params:
     patch_size: 14           # stride of the patch grid in resized-image pixels
     batch_size: 8
     threads: 0               # torch threads (0: one per core given to this worker)
-    autocast_bf16: false     # bfloat16 autocast on CPU (see README for the measured accuracy cost)
+    precision: fp32          # fp32 | bf16-autocast | bf16 (whole network in bfloat16); see docs/features.md for speed and accuracy
     device: cpu              # cpu | cuda
   flow:
     dis_preset: medium       # OpenCV DIS preset: ultrafast | fast | medium (see docs/motion_cue.md for speed/J)
@@ -75,6 +75,7 @@ params:
     ffn_layers: 2            # hidden layers of the per-patch head
     ffn_hidden: 64           # their width
     dropout: 0.1             # token and head dropout while training
+    mask_feedback: true      # feed the previous frame's predicted probability back in (memory for movers that stop; docs/gmm.md)
     lambda_l1: 1.0           # lambda_1: L1 on probabilities
     lambda_bce: 1.0          # lambda_2: binary entropy
     lambda_dice: 1.0         # lambda_3: soft Dice
@@ -92,6 +93,10 @@ params:
     flip_prob: 0.5           # augmentation: horizontal flip (cue x negated)
     max_stride: 2            # augmentation: queue frames every k*queue_stride frames, k in 1..max_stride
     toy_fraction: 0.4        # fraction of batches drawn from toy sequences
+    prior_drop: 0.2          # mask feedback: probability of an all-zero previous-frame probability in training
+    prior_noise: 0.15        # mask feedback: noise on it
+    prior_clutter: 0.3       # mask feedback: probability of a shift, a false and an erased rectangle in it
+    feedback_steps: 5        # mask feedback: frames each clip runs through in order, the model's own output fed forward
     val_dilation_radius: ${masks.dilation_radius}  # dilation used when scoring validation masks
   masks:
     model: shipped           # shipped (ggd_flow/motion/weights/gmm_<backbone>.pt) | trained (data/models/gmm/<backbone>.pt, runs gmm_train)

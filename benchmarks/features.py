@@ -3,11 +3,13 @@
     .venv/bin/python benchmarks/features.py [--batch-size 8] [--repeats 5] [--threads 0]
 
 Prints one markdown table row per (backbone, frame size, precision): ms and frames/s of
-``extract_patch_features`` (resize included), the FLOPs it performs (convolutions and matrix
-products, counted by torch's FlopCounterMode, attention added), the GFLOP/s this achieves, the
+``extract_patch_features`` (resize included); the FLOPs it performs (convolutions and matrix
+products, counted by torch's FlopCounterMode, attention added) and the GFLOP/s this achieves; the
 rate of a 2048^3 matmul of the same precision measured just before the row (so both see the same
-CPU contention), the matmul-bound time (those FLOPs at that rate) and the ratio of the two. Then the
-accuracy cost of bfloat16 autocast against fp32.
+CPU contention); and the time over the matmul-bound time of two FLOP counts: the network's (its
+plain forward: for ALIKE the full-resolution descriptor map, for DINOv2 the same as executed) and
+the executed ones (ALIKE's pooled fast path skips what the patch grid throws away). Then the
+accuracy cost of both bfloat16 modes against fp32.
 
 DINOv2 runs with its official weights when the torch hub cache has them and otherwise with random
 weights: the speed does not depend on the values, but its accuracy row then only describes
@@ -31,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.errors import InputDataError  # noqa: E402
 from ggd_flow.features.dinov2 import DINOV2_MODELS, DinoVisionTransformer  # noqa: E402
-from ggd_flow.features.extract import Backbone, extract_patch_features, frames_to_input, load_backbone  # noqa: E402
+from ggd_flow.features.extract import PRECISIONS, Backbone, extract_patch_features, frames_to_input, load_backbone  # noqa: E402
 from ggd_flow.features.grid import feature_input_size  # noqa: E402
 
 SHARED_TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum" / "fr2_desk_20" / "rgb"
@@ -76,10 +78,10 @@ def matmul_gflops(dtype: torch.dtype, repeats: int, clock: str) -> float:
     return 2 * size**3 / best_seconds(lambda: a @ b, repeats, clock) / 1e9
 
 
-def backbone_for_timing(name: str) -> tuple[Backbone, bool]:
+def backbone_for_timing(name: str, precision: str) -> tuple[Backbone, bool]:
     """The backbone with its real weights when available, else random weights (timing only)."""
     try:
-        return load_backbone(name), True
+        return load_backbone(name, precision=precision), True
     except InputDataError:
         torch.manual_seed(0)
         module = DinoVisionTransformer(DINOV2_MODELS[name][0]).eval()
@@ -90,7 +92,8 @@ def backbone_for_timing(name: str) -> tuple[Backbone, bool]:
                 torch.nn.init.zeros_(parameter)
             else:
                 torch.nn.init.normal_(parameter, std=0.02)
-        return Backbone(name, module, Path("<random weights>"), "", module.config.embed_dim, torch.device("cpu")), False
+        module = module.fused_for_inference().to(torch.bfloat16 if precision == "bf16" else torch.float32)
+        return Backbone(name, module, Path("<random weights>"), "", module.config.embed_dim, torch.device("cpu"), precision), False
 
 
 def test_frames(size_hw: tuple[int, int], count: int) -> np.ndarray:  # [count, H, W, 3] uint8
@@ -103,19 +106,26 @@ def test_frames(size_hw: tuple[int, int], count: int) -> np.ndarray:  # [count, 
     return np.stack([cv2.resize(cv2.imread(str(p))[:, :, ::-1], size_hw[::-1], interpolation=cv2.INTER_AREA) for p in paths])
 
 
-def count_flops(backbone: Backbone, frames: np.ndarray, bf16: bool) -> int:
-    with FlopCounterMode(display=False, custom_mapping=FLOP_MAPPING) as counter:
-        extract_patch_features(backbone, frames, PATCH, bf16)
+def count_flops(function) -> int:
+    with FlopCounterMode(display=False, custom_mapping=FLOP_MAPPING) as counter, torch.inference_mode():
+        function()
     return counter.get_total_flops()
 
 
-def accuracy_row(backbone: Backbone, frames: np.ndarray) -> str:
-    exact = extract_patch_features(backbone, frames, PATCH).reshape(-1, backbone.feature_dim)
-    approx = extract_patch_features(backbone, frames, PATCH, autocast_bf16=True).reshape(-1, backbone.feature_dim)
+def network_flops(backbone: Backbone, frames: np.ndarray) -> int:
+    """FLOPs of the network's plain forward on these frames: ALIKE's full-resolution map, DINOv2 as run."""
+    if backbone.is_dinov2:
+        return count_flops(lambda: extract_patch_features(backbone, frames, PATCH))
+    images = frames_to_input(frames, PATCH).to(next(backbone.module.parameters()).dtype)
+    return count_flops(lambda: backbone.module(images))
+
+
+def accuracy_row(exact: np.ndarray, approx: np.ndarray, name: str, size: tuple[int, int], precision: str) -> str:
+    exact, approx = exact.reshape(-1, exact.shape[-1]), approx.reshape(-1, approx.shape[-1])
     cosine = (exact * approx).sum(1) / (np.linalg.norm(exact, axis=1) * np.linalg.norm(approx, axis=1))
     relative = np.linalg.norm(approx - exact) / np.linalg.norm(exact)
     return (
-        f"| {backbone.name} | {frames.shape[1]}x{frames.shape[2]} | {cosine.mean():.5f} | {cosine.min():.4f} | "
+        f"| {name} | {size[0]}x{size[1]} | {precision} | {cosine.mean():.5f} | {cosine.min():.4f} | "
         f"{np.abs(approx - exact).max():.4f} | {relative:.4f} |"
     )
 
@@ -137,36 +147,43 @@ def main() -> None:
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch_size}, "
         f"best of {args.repeats}, {args.clock} clock\n"
     )
-    print("| backbone | frame | input | precision | ms/frame | frames/s | GFLOP/frame | GFLOP/s | matmul GFLOP/s | matmul-bound ms | ratio |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print(
+        "| backbone | frame | input | precision | ms/frame | frames/s | network GFLOP | executed GFLOP | GFLOP/s "
+        "| matmul GFLOP/s | × bound (network) | × bound (executed) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     accuracy, weights_note = [], {}
     for name, size in CASES:
-        backbone, real = backbone_for_timing(name)
-        weights_note[name] = "official" if real else "random (timing only)"
         frames = test_frames(size, args.batch_size)
         in_h, in_w = feature_input_size(size, PATCH)
-        for precision in ("fp32", "bf16"):
-            bf16 = precision == "bf16"
-            rate = matmul_gflops(torch.bfloat16 if bf16 else torch.float32, args.repeats, args.clock)
-            extract = functools.partial(extract_patch_features, backbone, frames, PATCH, bf16)
+        features = {}
+        for precision in PRECISIONS:
+            backbone, real = backbone_for_timing(name, precision)
+            weights_note[name] = "official" if real else "random (timing only)"
+            rate = matmul_gflops(torch.float32 if precision == "fp32" else torch.bfloat16, args.repeats, args.clock)
+            extract = functools.partial(extract_patch_features, backbone, frames, PATCH)
             seconds = best_seconds(extract, args.repeats, args.clock) / len(frames)
-            gflop = count_flops(backbone, frames, bf16) / len(frames) / 1e9
-            bound_ms = gflop / rate * 1e3
+            executed = count_flops(extract) / len(frames) / 1e9
+            network = network_flops(backbone, frames) / len(frames) / 1e9
+            ms = seconds * 1e3
             print(
-                f"| {name} | {size[0]}x{size[1]} | {in_h}x{in_w} | {precision} | {seconds * 1e3:.1f} | {1 / seconds:.1f} | "
-                f"{gflop:.2f} | {gflop / seconds:.0f} | {rate:.0f} | {bound_ms:.1f} | {seconds * 1e3 / bound_ms:.1f} |"
+                f"| {name} | {size[0]}x{size[1]} | {in_h}x{in_w} | {precision} | {ms:.1f} | {1 / seconds:.1f} | "
+                f"{network:.2f} | {executed:.2f} | {executed / seconds:.0f} | {rate:.0f} | "
+                f"{ms / (network / rate * 1e3):.1f} | {ms / (executed / rate * 1e3):.1f} |"
             )
+            features[precision] = extract()
         if size == (240, 320):
-            accuracy.append(accuracy_row(backbone, frames))
+            for precision in PRECISIONS[1:]:
+                accuracy.append(accuracy_row(features["fp32"], features[precision], name, size, precision))
     alike = load_backbone("alike-n")
     frames = test_frames((240, 320), args.batch_size)
     images = frames_to_input(frames, PATCH)
     with torch.inference_mode():
         full = best_seconds(lambda: alike.module(images), args.repeats, args.clock) / len(frames)
     print(f"\nALIKE-n full-resolution reference forward (descriptor map at 238x308, fp32): {full * 1e3:.1f} ms/frame")
-    print("\nbfloat16 autocast against fp32 (per-patch features; cosine per patch, error over all values):\n")
-    print("| backbone | frame | mean cosine | min cosine | max abs error | relative L2 error |")
-    print("|---|---|---|---|---|---|")
+    print("\nbfloat16 against fp32 (per-patch features; cosine per patch, error over all values):\n")
+    print("| backbone | frame | precision | mean cosine | min cosine | max abs error | relative L2 error |")
+    print("|---|---|---|---|---|---|---|")
     print("\n".join(accuracy))
     print(f"\nweights: {weights_note}; frames: {'TUM fr2/desk' if SHARED_TUM.exists() else 'random noise'}")
     print(f"load average (1 min) before/after: {load_before:.2f} / {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")

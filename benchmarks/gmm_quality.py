@@ -46,6 +46,7 @@ VARIANTS: dict[str, dict] = {
     "no entropy": {"lambda_bce": 0.0},
     "no Dice": {"lambda_dice": 0.0},
     "features only (paper)": {"use_cue": False},
+    "no mask feedback": {"mask_feedback": False},
 }
 """Variant name -> overrides of the catalog's ``gmm:`` block."""
 
@@ -64,6 +65,10 @@ def load_sequence(catalog, seq: str, use_cue: bool) -> TrainingSequence:
         cue=np.asarray(flow["cue"][:], np.float32) if use_cue else None,
         synthetic=catalog.sequences[seq].get("source") == "toy",
     )
+
+
+def file_stem(method: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in method)
 
 
 def score(masks_by_seq: dict[str, list[np.ndarray]], gts: dict[str, TrainingSequence]) -> tuple[pd.DataFrame, dict]:
@@ -94,7 +99,7 @@ def main() -> None:
     parser.add_argument("--toy-test", nargs="+", default=["toy_walker", "toy_crowd"])
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="none: baselines (and --shipped) only")
     parser.add_argument("--shipped", default=None, help="also score this shipped checkpoint (.pt)")
-    parser.add_argument("--out", default=None, help="folder for per-frame parquet files")
+    parser.add_argument("--out", default=None, help="folder for per-frame parquet files (and each variant's checkpoint)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                         help="gmm overrides for every variant, e.g. seed=1 (values parsed as YAML)")
@@ -128,8 +133,7 @@ def main() -> None:
         rows.append(row)
         print(pd.DataFrame([row]).to_string(index=False, float_format=lambda v: f"{v:.3f}"), flush=True)
         if out_dir:
-            name = "".join(c if c.isalnum() else "_" for c in method)
-            pd.concat(tables).assign(method=method).to_parquet(out_dir / f"{name}.parquet", index=False)
+            pd.concat(tables).assign(method=method).to_parquet(out_dir / f"{file_stem(method)}.parquet", index=False)
 
     every = [s for split in tests.values() for s in split]
     flows = {s: catalog.dataset("flow", s).load() for s in every}
@@ -156,6 +160,8 @@ def main() -> None:
                            log=lambda line: print(f"  [{name}] {line}", flush=True))
         minutes = (time.monotonic() - began) / 60
         model = load_gmm({**result.checkpoint}, name)
+        if out_dir:
+            torch.save(result.checkpoint, out_dir / f"{file_stem(name)}.pt")
         tested = {s: strip(data[s]) for s in every}
         alpha = float(model.alpha.detach()) if model.config.use_enhancer else float("nan")
         report(name, gmm_masks(model, tested, radius),

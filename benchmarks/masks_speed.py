@@ -31,9 +31,11 @@ def uncached(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
     L = model.config.queue_length
     padded = torch.cat([features.new_zeros((L,) + features.shape[1:]), features])
     padded_cues = torch.cat([cues.new_zeros((L,) + cues.shape[1:]), cues])
+    prior = features.new_zeros((1,) + GRID) if model.config.mask_feedback else None
     with torch.no_grad():
         for t in range(features.shape[0]):
-            model(features[t : t + 1], padded[t : t + L][None], cues[t : t + 1], padded_cues[t : t + L][None])
+            logits = model(features[t : t + 1], padded[t : t + L][None], cues[t : t + 1], padded_cues[t : t + L][None], prior)
+            prior = torch.sigmoid(logits) if prior is not None else None
 
 
 def cached(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:

@@ -4,7 +4,7 @@ Writes ``03_features/{seq}.zarr``: one root array ``[N, H', W', C]`` float16, on
 on the patch grid of ``ggd_flow.features.grid`` (frames resized to multiples of
 ``features.patch_size``). Frames are streamed in batches of ``features.batch_size``. Attributes
 record the backbone, its weights' sha256, input and frame sizes, the grid, the normalisation and
-whether bfloat16 autocast was used. See docs/features.md.
+the precision (fp32 or a bfloat16 mode). See docs/features.md.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ def run(ctx: StepContext) -> dict:
             f"{ctx.input_path('frames')} is {frames.shape} {frames.dtype}; expected [N, H, W, 3] uint8; re-run ingest"
         )
     count, height, width = frames.shape[:3]
-    backbone = load_backbone(config.backbone, config.weights, config.device)
+    backbone = load_backbone(config.backbone, config.weights, config.device, precision=config.precision)
     grid = patch_grid_shape((height, width), config.patch_size)
     attrs = {
         "backbone": backbone.name,
@@ -43,7 +43,7 @@ def run(ctx: StepContext) -> dict:
         "patch_grid": list(grid),
         "patch_size": config.patch_size,
         "normalisation": backbone.normalisation,
-        "autocast_bf16": config.autocast_bf16,
+        "precision": config.precision,
         "device": config.device,
     }
     out = create_zarr_array(ctx.output_path("features"), None, (count, *grid, backbone.feature_dim), "float16", attrs)
@@ -51,7 +51,7 @@ def run(ctx: StepContext) -> dict:
     for start in ctx.progress(starts, total=len(starts), desc=f"batches of {config.batch_size} frames"):
         ctx.current_frame = start  # a failure is reported at the batch's first frame, not its batch index
         stop = min(start + config.batch_size, count)
-        features = extract_patch_features(backbone, frames[start:stop], config.patch_size, config.autocast_bf16)
+        features = extract_patch_features(backbone, frames[start:stop], config.patch_size)
         out[start:stop] = features.astype(np.float16)
     return {"frames": int(count), "feature_dim": backbone.feature_dim}
 

@@ -103,6 +103,7 @@ def run(ctx: StepContext) -> dict:
             "backbone": checkpoint.get("backbone"),
             "queue_length": model.config.queue_length,
             "motion_cue": use_cue,
+            "mask_feedback": model.config.mask_feedback,
             "threshold_rule": "Otsu per frame on prob (256 bins); empty when max(prob) < 0.5 or the Otsu class "
                               "means differ by < 0.2 (ggd_flow.motion.postprocess.binarize)",
             "dilation_radius": radius,

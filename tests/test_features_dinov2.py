@@ -105,14 +105,30 @@ def test_shapes_dtype_and_batch_independence(shared_dir):
         model(torch.zeros(1, 3, 40, 70))
 
 
-def test_bf16_autocast_stays_close_to_fp32(shared_dir):
+def test_layer_scale_folding_keeps_the_function(shared_dir):
+    fixture = load_fixture(shared_dir, PARITY_FILES[0])
+    model = build_dinov2(fixture["config"], fixture["state_dict"])
+    fused = model.fused_for_inference()
+    assert not any("gamma" in key for key in fused.state_dict()) and any("gamma" in key for key in model.state_dict())
+    for case in fixture["cases"]:
+        with torch.inference_mode():
+            assert (fused(case["input"]) - model(case["input"])).abs().max() <= 1e-5
+    assert any("gamma" in key for key in model.state_dict())  # the original is untouched
+
+
+@pytest.mark.parametrize("precision", ["bf16-autocast", "bf16"])
+def test_bf16_stays_close_to_fp32(shared_dir, precision):
     fixture = load_fixture(shared_dir, PARITY_FILES[0])
     model = build_dinov2(fixture["config"], fixture["state_dict"])
     images = fixture["cases"][0]["input"]
     with torch.inference_mode():
         reference = model(images)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            approx = model(images).float()
-    cosine = torch.nn.functional.cosine_similarity(approx, reference, dim=1)
+        if precision == "bf16":
+            approx = model.fused_for_inference().to(torch.bfloat16)(images.to(torch.bfloat16))
+            assert approx.dtype == torch.bfloat16
+        else:
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                approx = model(images)
+    cosine = torch.nn.functional.cosine_similarity(approx.float(), reference, dim=1)
     assert cosine.min() > 0.99
-    assert (approx - reference).abs().max() > 0  # autocast really ran in reduced precision
+    assert (approx.float() - reference).abs().max() > 0  # it really ran in reduced precision

@@ -47,7 +47,8 @@ def test_catalog_defaults_parse_and_are_the_offline_backbone():
     "override, match",
     [({"backbone": "resnet50"}, "features.backbone"), ({"device": "tpu"}, "features.device"),
      ({"batch_size": 0}, "features.batch_size"), ({"colour": 1}, r"\['colour'\] in params.features"),
-     ({"backbone": "dinov2_vits14", "patch_size": 16}, "features.patch_size")],
+     ({"backbone": "dinov2_vits14", "patch_size": 16}, "features.patch_size"),
+     ({"precision": "fp16"}, "features.precision"), ({"autocast_bf16": True}, r"\['autocast_bf16'\] in params.features")],
 )
 def test_bad_parameters_are_named(override, match):
     with pytest.raises(CatalogError, match=match):
@@ -136,14 +137,15 @@ def test_alike_extraction_is_the_pooled_reference_and_batch_independent():
     assert np.abs(extract_patch_features(backbone, frames[2:], 14) - features[2:]).max() <= 1e-5
 
 
-def test_bf16_autocast_accuracy_on_real_frames(shared_dir):
+@pytest.mark.parametrize("precision", ["bf16-autocast", "bf16"])
+def test_bf16_accuracy_on_real_frames(shared_dir, precision):
     import cv2
 
     paths = sorted((shared_dir / "data" / "tum" / "fr2_desk_20" / "rgb").glob("*.png"))[:2]
     frames = np.stack([cv2.resize(cv2.imread(str(p))[:, :, ::-1], (320, 240), interpolation=cv2.INTER_AREA) for p in paths])
-    backbone = load_backbone("alike-n")
-    exact = extract_patch_features(backbone, frames, 14)
-    approx = extract_patch_features(backbone, frames, 14, autocast_bf16=True)
+    exact = extract_patch_features(load_backbone("alike-n"), frames, 14)
+    approx = extract_patch_features(load_backbone("alike-n", precision=precision), frames, 14)
+    assert approx.dtype == np.float32 and np.abs(approx - exact).max() > 0
     cosine = (exact * approx).sum(-1)  # both unit vectors
     assert cosine.mean() > 0.995 and cosine.min() > 0.95
     # Consecutive frames of a static scene (camera moved ~2 cm): the same patch is more alike than other patches.
@@ -173,7 +175,7 @@ def test_stage_writes_float16_frame_chunks_with_attributes(tmp_path):
     attrs = dict(out.attrs)
     assert attrs["backbone"] == "alike-n" and attrs["weights_sha256"] == sha256_of_file(SHIPPED_WEIGHTS_DIR / "alike-n.pth")
     assert attrs["input_size"] == [56, 70] and attrs["patch_grid"] == [4, 5] and attrs["frame_size"] == [56, 75]
-    assert attrs["patch_size"] == 14 and attrs["autocast_bf16"] is False and "L2" in attrs["normalisation"]["output"]
+    assert attrs["patch_size"] == 14 and attrs["precision"] == "fp32" and "L2" in attrs["normalisation"]["output"]
     expected = extract_patch_features(load_backbone("alike-n"), frames, 14)
     assert np.abs(out[:].astype(np.float32) - expected).max() < 2e-3  # float16 rounding of unit vectors
 

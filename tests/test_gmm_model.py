@@ -29,7 +29,10 @@ def reference_logits(model: GMM, features: torch.Tensor, cues: torch.Tensor | No
         rows = [pad + i for i in queue_indices(t, c.queue_length, c.queue_stride)]
         queue = padded[rows][None]  # [1, L, H', W', C]
         queue_cue = None if cues is None else padded_cues[rows][None]
-        out.append(model(features[t : t + 1], queue, None if cues is None else cues[t : t + 1], queue_cue)[0])
+        prior = None
+        if c.mask_feedback:  # the model's own probability of the previous frame, zeros before frame 0
+            prior = torch.sigmoid(out[-1])[None] if out else features.new_zeros((1,) + features.shape[1:3])
+        out.append(model(features[t : t + 1], queue, None if cues is None else cues[t : t + 1], queue_cue, prior)[0])
     return torch.stack(out)
 
 
@@ -61,8 +64,10 @@ def randomised(model: GMM) -> GMM:
         dataclasses.replace(TINY, queue_length=0),
         dataclasses.replace(TINY, queue_stride=3),
         dataclasses.replace(TINY, use_enhancer=False, slot_encoding=False, positional_encoding=False, spatial_kernel=0),
+        dataclasses.replace(TINY, mask_feedback=True),
+        dataclasses.replace(TINY, mask_feedback=True, queue_length=0),
     ],
-    ids=["cue", "features-only", "L0", "stride3", "plain"],
+    ids=["cue", "features-only", "L0", "stride3", "plain", "feedback", "feedback-L0"],
 )
 def test_forward_shapes_and_stream_equals_reference(config):
     torch.manual_seed(0)
@@ -73,7 +78,7 @@ def test_forward_shapes_and_stream_equals_reference(config):
     assert reference.shape == (10,) + GRID and reference.dtype == torch.float32
     assert torch.isfinite(reference).all()
     assert (reference - streamed).abs().max() <= 1e-5
-    if config.queue_length:  # the oldest queued frame is t - s(L-1) - 1: frame 0 matters at that t, not after
+    if config.queue_length and not config.mask_feedback:  # the oldest queued frame is t - s(L-1) - 1: frame 0 matters at that t, not after
         reach = config.queue_stride * (config.queue_length - 1) + 1
         changed = features.clone()
         changed[0] += 3.0
@@ -92,6 +97,24 @@ def test_stream_is_causal():
     before, after = stream_logits(model, features, cues), stream_logits(model, changed_features, changed_cues)
     assert torch.equal(before[:5], after[:5])
     assert not torch.allclose(before[5:], after[5:])  # the change is visible, so the check can fail
+
+
+def test_mask_feedback_is_a_causal_memory():
+    """Without a queue, frame 0 reaches frames 1 and 2 through the fed-back probability only; later frames never matter."""
+    torch.manual_seed(4)
+    config = dataclasses.replace(TINY, mask_feedback=True, queue_length=0)
+    model = randomised(GMM(config))
+    features, cues = random_inputs(config, frames=6)
+    base = stream_logits(model, features, cues)
+    changed = features.clone()
+    changed[0] += 5.0
+    after = stream_logits(model, changed, cues)
+    assert not torch.equal(after[1], base[1]) and not torch.equal(after[2], base[2])
+    without_feedback = randomised(GMM(dataclasses.replace(config, mask_feedback=False)))
+    assert torch.equal(stream_logits(without_feedback, changed, cues)[1:], stream_logits(without_feedback, features, cues)[1:])
+    late = features.clone()
+    late[3:] -= 5.0
+    assert torch.equal(stream_logits(model, late, cues)[:3], base[:3])
 
 
 def test_queue_matters_and_is_bounded():
@@ -120,6 +143,9 @@ def test_gradcheck_float64():
     model(current, queue, cue, queue_cue).sum().backward()
     assert model.alpha.grad is not None and model.alpha.grad.abs() > 0
     assert model.slot_keys.grad.abs().sum() > 0
+    feedback = randomised(GMM(dataclasses.replace(TINY, queue_length=2, mask_feedback=True))).double()
+    prior = torch.rand(1, 2, 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda p: feedback(current, queue, cue, queue_cue, p), (prior,), eps=1e-6, atol=1e-5)
 
 
 def test_wrong_inputs_raise_clear_errors():
@@ -134,6 +160,10 @@ def test_wrong_inputs_raise_clear_errors():
         model(features, queue, None, None)
     with pytest.raises(InputDataError, match="features-only"):
         GMM(dataclasses.replace(TINY, cue_channels=0))(features, queue, cues, None)
+    with pytest.raises(InputDataError, match="no mask feedback"):
+        model(features, queue, cues, torch.zeros(queue.shape[:-1] + (2,)), torch.zeros((1,) + GRID))
+    with pytest.raises(InputDataError, match="previous frame's probability"):
+        GMM(dataclasses.replace(TINY, mask_feedback=True))(features, queue, cues, torch.zeros(queue.shape[:-1] + (2,)))
     stream = GMMStream(model, GRID)
     with pytest.raises(InputDataError, match="patch grid"):
         stream.step(torch.zeros(4, 4, TINY.feature_dim), torch.zeros(4, 4, 2))

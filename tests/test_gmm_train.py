@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from ggd_flow.errors import CatalogError, GGDError
-from ggd_flow.motion.gmm import GMMConfig
+from ggd_flow.motion.gmm import GMM, GMMConfig
 from ggd_flow.motion.infer import ModelMismatchError, check_compatible, evaluate_gmm, load_gmm, predict_sequence
 from ggd_flow.motion.train import (
     TrainConfig,
@@ -20,6 +20,9 @@ from ggd_flow.motion.train import (
     dice_loss,
     l1_loss,
     model_config_from_params,
+    clip_frames,
+    fed_back_prior,
+    perturbed_prior,
     queue_indices,
     read_clip,
     sample_batch,
@@ -93,6 +96,52 @@ def test_batches_are_deterministic_per_step():
         assert torch.equal(first[key], again[key])
     assert not torch.equal(first["current"], other["current"])
     assert first["queue"].shape == (4, 2, 4, 6, 4) and first["target"].shape == (4, 16, 24)
+
+
+def test_mask_feedback_batches_carry_a_perturbed_previous_mask():
+    sequence = synthetic_sequence("a", 8, 0)
+    assert not read_clip(sequence, 0, 2, 1)["previous_mask"].any()
+    np.testing.assert_array_equal(read_clip(sequence, 5, 2, 1)["previous_mask"], sequence.masks[4])
+    config = dataclasses.replace(TINY, mask_feedback=True)
+    batch, again = (sample_batch([sequence], config, FAST, 3) for _ in range(2))
+    assert batch["prior"].shape == (4, 4, 6) and torch.equal(batch["prior"], again["prior"])
+    assert 0 <= batch["prior"].min() and batch["prior"].max() <= 1
+    assert sample_batch([sequence], TINY, FAST, 3)["prior"] is None
+    # Without perturbation the prior is the previous mask's area fraction per patch (4x4-pixel patches here).
+    exact = TrainConfig(prior_drop=0.0, prior_noise=0.0, prior_clutter=0.0)
+    area = sequence.masks[4].reshape(4, 4, 6, 4).mean(axis=(1, 3))
+    rng = np.random.default_rng(0)
+    degraded = perturbed_prior(area, rng, exact)
+    assert np.all(degraded <= area + 1e-6) and np.corrcoef(degraded.ravel(), area.ravel())[0, 1] > 0.99
+    assert not perturbed_prior(area, rng, dataclasses.replace(exact, prior_drop=1.0)).any()
+    cluttered = [perturbed_prior(area, np.random.default_rng(k), dataclasses.replace(exact, prior_clutter=1.0)) for k in range(5)]
+    assert any(np.abs(c - area).max() > 0.4 for c in cluttered)
+
+
+def test_feedback_clips_run_earlier_frames_through_the_model_first():
+    assert clip_frames(5, 2, 1) == [3, 4, 5] and clip_frames(5, 2, 2, steps=2) == [1, 2, 3, 4, 5]
+    sequence = synthetic_sequence("a", 8, 0)
+    config = dataclasses.replace(TINY, mask_feedback=True)
+    batch = sample_batch([sequence], config, dataclasses.replace(FAST, feedback_steps=3, max_stride=1), 5)
+    assert len(batch["history"]) == 2 and batch["history"][0]["queue"].shape == batch["queue"].shape
+    clip = read_clip(sequence, 6, 2, 1, steps=3)  # frames 2..6; previous_mask is frame 3 (before the first step, 4)
+    np.testing.assert_array_equal(clip["frames"], [2, 3, 4, 5, 6])
+    np.testing.assert_array_equal(clip["previous_mask"], sequence.masks[3])
+    model = GMM(config)
+    prior = fed_back_prior(model, batch)
+    assert prior.shape == batch["prior"].shape and model.training
+    # A clip whose earlier frames lie before the start keeps the zero prior until its first real frame.
+    early = sample_batch([synthetic_sequence("b", 2, 1)], config, dataclasses.replace(FAST, feedback_steps=3), 0)
+    assert not early["history"][0]["valid"].any() and not early["prior"].any()
+
+
+def test_training_with_mask_feedback_learns_and_streams():
+    config = dataclasses.replace(TINY, mask_feedback=True)
+    train = [synthetic_sequence("a", 24, 0), synthetic_sequence("b", 24, 1)]
+    val = [synthetic_sequence("v", 12, 2)]
+    result = train_gmm(config, FAST, train, lambda m: evaluate_gmm(m, val, 0), {}, log=lambda _: None)
+    assert result.checkpoint["config"]["mask_feedback"] is True
+    assert result.checkpoint["metrics"]["J"] > 0.8
 
 
 def train_tiny(steps: int, resume=None, keep=None):

@@ -14,6 +14,7 @@ with antialiasing. Both variants are selected by the config, not hard-coded.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -218,6 +219,23 @@ class DinoVisionTransformer(nn.Module):
         first_patch = 1 + self.config.num_register_tokens
         patches = self.normed_tokens(images)[:, first_patch:]  # [B, h * w, D]
         return patches.reshape(batch, height // patch, width // patch, -1).permute(0, 3, 1, 2)
+
+
+    def fused_for_inference(self) -> "DinoVisionTransformer":
+        """A copy with each LayerScale folded into the linear layer before it (``proj`` and
+        ``fc2``: ``gamma * (W x + b) = (gamma W) x + gamma b``): one memory pass less per residual
+        branch, the same function up to rounding. Its state dict has no ``gamma`` keys, so it is for
+        running, not for saving."""
+        fused = copy.deepcopy(self).eval()
+        with torch.no_grad():
+            for block in fused.blocks:
+                for scale_name, linear in (("ls1", block.attn.proj), ("ls2", block.mlp.fc2)):
+                    scale = getattr(block, scale_name)
+                    if isinstance(scale, LayerScale):
+                        linear.weight.mul_(scale.gamma[:, None])
+                        linear.bias.mul_(scale.gamma)
+                        setattr(block, scale_name, nn.Identity())
+        return fused
 
 
 def build_dinov2(config: dict, state_dict: dict, source: str = "the given state_dict") -> DinoVisionTransformer:

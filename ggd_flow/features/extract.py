@@ -39,6 +39,9 @@ ALIKE_URL = "https://github.com/Shiaoming/ALIKE (folder models/)"
 
 BACKBONE_NAMES = tuple(ALIKE_CHANNELS) + tuple(DINOV2_MODELS)
 
+PRECISIONS = ("fp32", "bf16-autocast", "bf16")
+"""See :attr:`FeatureConfig.precision`."""
+
 
 @dataclass(frozen=True)
 class FeatureConfig:
@@ -55,8 +58,10 @@ class FeatureConfig:
     """Frames per forward pass; memory grows linearly with it."""
     threads: int = 0
     """Torch CPU threads; 0 uses what the engine gives the worker."""
-    autocast_bf16: bool = False
-    """Run matrix products and convolutions in bfloat16 (autocast): faster on CPUs with AMX/AVX512-BF16."""
+    precision: str = "fp32"
+    """``fp32``; ``bf16-autocast`` (torch autocast: matrix products and convolutions in bfloat16,
+    norms and softmax in float32); or ``bf16`` (weights cast once, the whole network in bfloat16:
+    fastest, no per-call weight casts). bfloat16 pays off on CPUs with AMX or AVX512-BF16."""
     device: str = "cpu"
     """``cpu`` or ``cuda`` (an error when CUDA is not available)."""
 
@@ -65,6 +70,8 @@ class FeatureConfig:
         config = config_from_dict(cls, params, "params.features")
         if config.backbone not in BACKBONE_NAMES:
             raise CatalogError(f"features.backbone is '{config.backbone}'; choose one of {list(BACKBONE_NAMES)}")
+        if config.precision not in PRECISIONS:
+            raise CatalogError(f"features.precision is '{config.precision}'; choose one of {list(PRECISIONS)}")
         if config.device not in ("cpu", "cuda"):
             raise CatalogError(f"features.device is '{config.device}'; use cpu or cuda")
         for name in ("patch_size", "batch_size"):
@@ -88,6 +95,8 @@ class Backbone:
     weights_sha256: str
     feature_dim: int
     device: torch.device
+    precision: str = "fp32"
+    """One of :data:`PRECISIONS`; with ``bf16`` the module's weights are already bfloat16."""
 
     @property
     def is_dinov2(self) -> bool:
@@ -106,7 +115,11 @@ class Backbone:
         if self.is_dinov2:
             mean = torch.tensor(IMAGENET_MEAN, device=images.device).view(1, 3, 1, 1)
             std = torch.tensor(IMAGENET_STD, device=images.device).view(1, 3, 1, 1)
-            return self.module((images - mean) / std)
+            images = (images - mean) / std
+        if self.precision == "bf16":
+            images = images.to(torch.bfloat16)  # after the normalisation, which float32 keeps exact
+        if self.is_dinov2:
+            return self.module(images)
         return self.module.patch_descriptors(images, patch_size)
 
 
@@ -148,10 +161,15 @@ def sha256_of_file(path: Path) -> str:
     return digest.hexdigest()
 
 
-def load_backbone(name: str, weights: str | Path | None = None, device: str = "cpu", hub_dir: Path | None = None) -> Backbone:
-    """Resolve, read and strictly load the weights of backbone ``name`` (see :func:`resolve_weights`)."""
+def load_backbone(
+    name: str, weights: str | Path | None = None, device: str = "cpu", hub_dir: Path | None = None, precision: str = "fp32"
+) -> Backbone:
+    """Resolve, read and strictly load the weights of backbone ``name`` (see :func:`resolve_weights`);
+    the module returned is folded for inference (BatchNorms, LayerScales) and cast for ``precision``."""
     if name not in BACKBONE_NAMES:
         raise CatalogError(f"unknown backbone '{name}'; choose one of {list(BACKBONE_NAMES)}")
+    if precision not in PRECISIONS:
+        raise CatalogError(f"unknown precision '{precision}'; choose one of {list(PRECISIONS)}")
     if device == "cuda" and not torch.cuda.is_available():
         raise CatalogError("features.device is cuda but torch sees no CUDA device; set features.device=cpu")
     path = resolve_weights(name, weights, hub_dir)
@@ -163,13 +181,14 @@ def load_backbone(name: str, weights: str | Path | None = None, device: str = "c
         raise InputDataError(f"{path} holds a {type(state_dict).__name__}, not a state_dict; use the official {name} checkpoint")
     if name in DINOV2_MODELS:
         config = DINOV2_MODELS[name][0]
-        module = build_dinov2(asdict(config), state_dict, source=str(path))
+        module = build_dinov2(asdict(config), state_dict, source=str(path)).fused_for_inference()
         feature_dim = config.embed_dim
     else:
         module = build_alike(name, state_dict, source=str(path)).fused_for_inference()
         feature_dim = module.dim
     torch_device = torch.device(device)
-    return Backbone(name, module.to(torch_device), path, sha256_of_file(path), feature_dim, torch_device)
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    return Backbone(name, module.to(torch_device, dtype), path, sha256_of_file(path), feature_dim, torch_device, precision)
 
 
 def frames_to_input(frames: np.ndarray, patch_size: int) -> torch.Tensor:
@@ -186,14 +205,14 @@ def frames_to_input(frames: np.ndarray, patch_size: int) -> torch.Tensor:
     return F.interpolate(images, size=size, mode="bilinear", align_corners=False)
 
 
-def extract_patch_features(
-    backbone: Backbone, frames: np.ndarray, patch_size: int, autocast_bf16: bool = False
-) -> np.ndarray:
+def extract_patch_features(backbone: Backbone, frames: np.ndarray, patch_size: int) -> np.ndarray:
     """``frames [B, H, W, 3]`` uint8 RGB -> patch features ``[B, H', W', C]`` float32 with
-    ``(H', W') = patch_grid_shape((H, W), patch_size)``."""
+    ``(H', W') = patch_grid_shape((H, W), patch_size)``, at the backbone's precision."""
     images = frames_to_input(frames, patch_size).to(backbone.device)
     autocast = (
-        torch.autocast(backbone.device.type, dtype=torch.bfloat16) if autocast_bf16 else contextlib.nullcontext()
+        torch.autocast(backbone.device.type, dtype=torch.bfloat16)
+        if backbone.precision == "bf16-autocast"
+        else contextlib.nullcontext()
     )
     with torch.inference_mode(), autocast:
         features = backbone.patch_features(images, patch_size)

@@ -10,6 +10,11 @@ positions. A dynamic head ``D`` and a static head ``S`` modulate the attended ma
 
 Bilinear upsampling and the sigmoid live in :mod:`ggd_flow.motion.infer`.
 
+Optionally (``mask_feedback``) the current token also gets the model's own motion probability of
+frame ``t-1`` per patch (zeros at the sequence start): a recurrent memory that lets an object that
+moved and then stopped stay dynamic far beyond the L-frame queue. It stays causal: frame t's
+output depends on outputs of earlier frames only.
+
 Keys and values of a queued frame depend on the frame only, plus an additive per-slot term (the
 queue-slot encoding is a learned vector per slot added after the projection, which equals adding
 an embedding before a linear projection). So :class:`GMMStream` projects every frame once and
@@ -65,6 +70,9 @@ class GMMConfig:
     """Also give the model the cue divided by its per-frame mean magnitude (robust to camera speed)."""
     dropout: float = 0.1
     """Dropout on tokens and inside the head during training."""
+    mask_feedback: bool = False
+    """Add the previous frame's predicted probability per patch (a learned embedding of it) to the
+    current token: memory for movers that stop. Training feeds a perturbed ground truth of t-1."""
 
     def __post_init__(self) -> None:
         if self.model_dim % self.heads:
@@ -112,6 +120,7 @@ class GMM(nn.Module):
         self.input_proj = nn.Linear(config.feature_dim + cue_inputs, d)
         self.input_norm = nn.LayerNorm(d)
         self.token_dropout = nn.Dropout(config.dropout)
+        self.prior_proj = nn.Linear(1, d) if config.mask_feedback else None
         self.query_proj = nn.Linear(d, d)
         self.key_proj = nn.Linear(d, d, bias=False)
         self.value_proj = nn.Linear(d, d, bias=False)
@@ -179,6 +188,21 @@ class GMM(nn.Module):
         inputs = features if cue is None else torch.cat([features, self.transform_cue(cue)], dim=-1)
         return self.token_dropout(self.input_norm(self.input_proj(inputs)))
 
+    def add_prior(self, tokens: torch.Tensor, prior: torch.Tensor | None) -> torch.Tensor:
+        """Current-frame tokens ``[B, H', W', D]`` plus, with mask feedback, the embedding of
+        ``prior [B, H', W']`` (probability of frame t-1 per patch, in [0, 1]). Queued frames never
+        get it, so their cached keys and values stay those of :meth:`embed`."""
+        if self.prior_proj is None:
+            if prior is not None:
+                raise InputDataError("GMM: a previous-frame probability was given but the model has no mask feedback")
+            return tokens
+        if prior is None or prior.shape != tokens.shape[:-1]:
+            raise InputDataError(
+                f"GMM: the model uses mask feedback and needs the previous frame's probability "
+                f"{tuple(tokens.shape[:-1])}, got {None if prior is None else tuple(prior.shape)}"
+            )
+        return tokens + self.prior_proj(prior[..., None].to(tokens.dtype))
+
     def positions(self, height: int, width: int, like: torch.Tensor) -> torch.Tensor:
         """Positional encoding ``[H', W', D]`` (zeros when disabled)."""
         if not self.config.positional_encoding:
@@ -230,6 +254,7 @@ class GMM(nn.Module):
         queue: torch.Tensor,  # [B, L, H', W', C] features of frames t-1-s(L-1), ..., t-1-s, t-1 (zeros before the start)
         current_cue: torch.Tensor | None = None,  # [B, H', W', K]
         queue_cue: torch.Tensor | None = None,  # [B, L, H', W', K]
+        prior: torch.Tensor | None = None,  # [B, H', W'] probability of frame t-1 (mask feedback only)
     ) -> torch.Tensor:
         """Logits ``[B, H', W']`` of frame t; every queued frame is projected here (no caching)."""
         c = self.config
@@ -242,7 +267,7 @@ class GMM(nn.Module):
             )
         self.check_inputs(current, current_cue, "current frame")
         self.check_inputs(queue, queue_cue, "queue")
-        tokens = self.embed(current, current_cue)
+        tokens = self.add_prior(self.embed(current, current_cue), prior)
         if c.queue_length == 0:
             return self.head(tokens, None, None)
         queue_tokens = self.embed(queue, queue_cue).reshape(b * c.queue_length, h, w, c.model_dim)
@@ -257,7 +282,8 @@ class GMMStream:
 
     Each frame's key/value projections are computed once, when the frame arrives, and kept in a
     ring buffer of the last ``s (L - 1) + 1`` frames (s = queue_stride), of which every s-th is
-    queued; the buffer starts filled with the projections of a zero feature map.
+    queued; the buffer starts filled with the projections of a zero feature map. With mask
+    feedback the stream also keeps the last output probability and feeds it to the next frame.
     """
 
     def __init__(self, model: GMM, grid: tuple[int, int]):
@@ -271,6 +297,7 @@ class GMMStream:
         self.cache_values = param.new_zeros(self.ring, h * w, c.model_dim)
         self.next_slot = 0  # ring position the next frame overwrites (= the oldest remembered frame)
         self.frames_seen = 0
+        self.previous_prob = param.new_zeros(1, h, w) if c.mask_feedback else None  # nothing known before frame 0
         if c.queue_length:
             zero_features = param.new_zeros(1, h, w, c.feature_dim)
             zero_cue = param.new_zeros(1, h, w, c.cue_channels) if c.cue_channels else None
@@ -290,7 +317,8 @@ class GMMStream:
                 frame=self.frames_seen,
             )
         model.check_inputs(features, cue, f"frame {self.frames_seen}")
-        tokens = model.embed(features[None], None if cue is None else cue[None])  # [1, H', W', D]
+        frame_tokens = model.embed(features[None], None if cue is None else cue[None])  # [1, H', W', D], as queued
+        tokens = model.add_prior(frame_tokens, self.previous_prob)
         keys = values = None
         if c.queue_length:
             # Chronological ring position k holds frame t-R+k; the queue is k = 0, s, ..., s(L-1) (the last is t-1).
@@ -300,9 +328,11 @@ class GMMStream:
             values = (self.cache_values[order] + model.slot_values[:, None, :])[None]
         logits = model.head(tokens, keys, values)[0]
         if c.queue_length:
-            new_keys, new_values = model.project_kv(tokens)
+            new_keys, new_values = model.project_kv(frame_tokens)
             self.cache_keys[self.next_slot] = new_keys[0]
             self.cache_values[self.next_slot] = new_values[0]
             self.next_slot = (self.next_slot + 1) % self.ring
+        if c.mask_feedback:
+            self.previous_prob = torch.sigmoid(logits)[None]
         self.frames_seen += 1
         return logits

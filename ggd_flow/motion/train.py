@@ -63,14 +63,26 @@ class TrainConfig:
     """Fraction of clips drawn from synthetic toy sequences (when there are any)."""
     target_scale: float = 0.5
     """Losses are computed on masks resized to this fraction of the frame size (speed)."""
+    prior_drop: float = 0.2
+    """Mask feedback only: probability that a clip's previous-frame probability is all zeros (as at
+    a sequence start or after the model lost an object), so the model cannot rely on it alone."""
+    prior_noise: float = 0.15
+    """Mask feedback only: standard deviation of the noise added to the previous-frame probability."""
+    prior_clutter: float = 0.3
+    """Mask feedback only: probability of a false rectangle in the previous-frame probability and,
+    independently, of an erased one (the mistakes the model's own output makes)."""
+    feedback_steps: int = 5
+    """Mask feedback only: consecutive frames each clip is run through, feeding the model's own
+    probability forward (the first frame gets the perturbed ground truth of the frame before it);
+    the loss is on the last. Trains on the model's own outputs, as inference feeds them."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise CatalogError(f"gmm.{f.name} is {value!r}; it must be a number (default {f.default})")
-        if self.steps < 1 or self.batch_size < 1 or self.eval_every < 1 or self.max_stride < 1:
-            raise CatalogError("gmm.steps, gmm.batch_size, gmm.eval_every and gmm.max_stride must be >= 1")
+        if min(self.steps, self.batch_size, self.eval_every, self.max_stride, self.feedback_steps) < 1:
+            raise CatalogError("gmm.steps, gmm.batch_size, gmm.eval_every, gmm.max_stride and gmm.feedback_steps must be >= 1")
 
     @classmethod
     def from_params(cls, params: dict) -> "TrainConfig":
@@ -156,21 +168,34 @@ def queue_indices(t: int, queue_length: int, stride: int = 1) -> list[int]:
     return [t - 1 - stride * (queue_length - 1 - i) for i in range(queue_length)]
 
 
-def read_clip(sequence: TrainingSequence, t: int, queue_length: int, stride: int) -> dict[str, np.ndarray]:
-    """Frame ``t`` and its queue: features ``[L+1, H', W', C]`` float32 (zeros before the start),
-    cue ``[L+1, H', W', K]`` (or None), mask ``[H, W]`` of frame t."""
-    indices = [i for i in queue_indices(t, queue_length, stride) if i >= 0] + [t]
-    slots = queue_length + 1
+def clip_frames(t: int, queue_length: int, stride: int, steps: int = 1) -> list[int]:
+    """Frame indices a clip needs, ascending: frames ``t-steps+1 .. t`` and their queues (negative =
+    before the start). With ``steps = 1``: the queue of t, then t."""
+    needed = {t - j for j in range(steps)}
+    for j in range(steps):
+        needed.update(queue_indices(t - j, queue_length, stride))
+    return sorted(needed)
+
+
+def read_clip(sequence: TrainingSequence, t: int, queue_length: int, stride: int, steps: int = 1) -> dict[str, np.ndarray]:
+    """The frames of :func:`clip_frames` (``frames``): features ``[n, H', W', C]`` float32 (zeros
+    before the start), cue ``[n, H', W', K]`` (or None), ``mask [H, W]`` of frame t and
+    ``previous_mask [H, W]`` of frame ``t - steps`` (all False before the start)."""
+    frames = clip_frames(t, queue_length, stride, steps)
+    real = [i for i in frames if i >= 0]
 
     def gather(array) -> np.ndarray:
-        out = np.zeros((slots,) + tuple(array.shape[1:]), np.float32)
-        out[slots - len(indices) :] = np.asarray(array[indices], np.float32)
+        out = np.zeros((len(frames),) + tuple(array.shape[1:]), np.float32)
+        out[len(frames) - len(real) :] = np.asarray(array[real], np.float32)
         return out
 
+    before = t - steps
     return {
+        "frames": np.asarray(frames),
         "features": gather(sequence.features),
         "cue": None if sequence.cue is None else gather(sequence.cue),
         "mask": np.asarray(sequence.masks[t], bool),
+        "previous_mask": np.asarray(sequence.masks[before], bool) if before >= 0 else np.zeros(sequence.masks.shape[1:], bool),
     }
 
 
@@ -179,10 +204,10 @@ def augment_clip(clip: dict, rng: np.random.Generator, config: TrainConfig) -> d
 
     Zero-padded queue frames stay zero: the model must still recognise the sequence start.
     """
-    features, cue, mask = clip["features"], clip["cue"], clip["mask"]
+    features, cue, mask, previous = clip["features"], clip["cue"], clip["mask"], clip["previous_mask"]
     padded = ~features.any(axis=(1, 2, 3))  # [L+1] frames before the sequence start
     if rng.random() < config.flip_prob:
-        features, mask = features[:, :, ::-1], mask[:, ::-1]
+        features, mask, previous = features[:, :, ::-1], mask[:, ::-1], previous[:, ::-1]
         if cue is not None:
             cue = cue[:, :, ::-1] * np.array([-1.0, 1.0], np.float32)  # x component changes sign
     keep = (rng.random(features.shape[-1]) >= config.feature_dropout).astype(np.float32)
@@ -191,16 +216,40 @@ def augment_clip(clip: dict, rng: np.random.Generator, config: TrainConfig) -> d
     if cue is not None:
         cue = cue + rng.normal(0, config.cue_noise, cue.shape).astype(np.float32)
         cue[padded] = 0
-    return {"features": np.ascontiguousarray(features), "cue": None if cue is None else np.ascontiguousarray(cue),
-            "mask": np.ascontiguousarray(mask)}
+    return {"frames": clip["frames"], "features": np.ascontiguousarray(features),
+            "cue": None if cue is None else np.ascontiguousarray(cue),
+            "mask": np.ascontiguousarray(mask), "previous_mask": np.ascontiguousarray(previous)}
+
+
+def perturbed_prior(previous: np.ndarray, rng: np.random.Generator, config: TrainConfig) -> np.ndarray:
+    """What the model is fed as frame t-1's probability in training: ``previous [H', W']`` (the
+    ground truth of t-1 as an area fraction per patch) degraded like a model's own output: scaled
+    down, shifted by a patch, noisy, with a false and an erased rectangle, or dropped entirely."""
+    if rng.random() < config.prior_drop:
+        return np.zeros_like(previous)
+    height, width = previous.shape
+    prior = previous * rng.uniform(0.5, 1.0)
+    if rng.random() < config.prior_clutter:  # an object that moved on, or a camera jerk: off by one patch
+        prior = np.roll(prior, (int(rng.integers(-1, 2)), int(rng.integers(-1, 2))), axis=(0, 1))
+    for value in (rng.uniform(0.5, 1.0), 0.0):  # a false detection, then a miss
+        if rng.random() < config.prior_clutter:
+            rows, cols = int(rng.integers(1, 4)), int(rng.integers(1, 4))
+            top, left = int(rng.integers(0, max(1, height - rows + 1))), int(rng.integers(0, max(1, width - cols + 1)))
+            prior[top : top + rows, left : left + cols] = value
+    prior = prior + rng.normal(0, config.prior_noise, prior.shape)
+    return np.clip(prior, 0.0, 1.0).astype(np.float32)
 
 
 def sample_batch(
     sequences: Sequence[TrainingSequence], model_config: GMMConfig, config: TrainConfig, step: int
-) -> dict[str, torch.Tensor]:
+) -> dict:
     """The batch of step ``step``: current ``[B, H', W', C]``, queue ``[B, L, H', W', C]``, cues, and
     target masks ``[B, h, w]`` float at ``target_scale`` of the frame size. Clips of one batch share
-    a grid, so each batch is drawn from one sequence."""
+    a grid, so each batch is drawn from one sequence.
+
+    With mask feedback also ``prior [B, H', W']`` (perturbed ground truth of the frame before the
+    clip's first frame) and ``history``: the ``feedback_steps - 1`` earlier frames in order, each a
+    dict of current/queue/cues and ``valid [B]`` (False for frames before the sequence start)."""
     rng = np.random.default_rng([config.seed, step])
     toy = [s for s in sequences if s.synthetic]
     real = [s for s in sequences if not s.synthetic]
@@ -208,25 +257,58 @@ def sample_batch(
     # Sequences of the pool are drawn in proportion to their length: every frame is equally likely.
     lengths = np.array([len(s) for s in pool], np.float64)
     sequence = pool[int(rng.choice(len(pool), p=lengths / lengths.sum()))]
-    clips = []
+    steps = config.feedback_steps if model_config.mask_feedback else 1
+    clips, times, strides = [], [], []
     for _ in range(config.batch_size):
         t = int(rng.integers(0, len(sequence)))
         stride = model_config.queue_stride * int(rng.integers(1, config.max_stride + 1))
-        clips.append(augment_clip(read_clip(sequence, t, model_config.queue_length, stride), rng, config))
-    features = torch.from_numpy(np.stack([c["features"] for c in clips]))  # [B, L+1, H', W', C]
+        clips.append(augment_clip(read_clip(sequence, t, model_config.queue_length, stride, steps), rng, config))
+        times.append(t)
+        strides.append(stride)
+
+    def frame_inputs(back: int) -> dict:
+        """Current frame ``t - back`` of every clip with its queue, stacked over the batch."""
+        rows = []
+        for clip, t, stride in zip(clips, times, strides):
+            position = {int(frame): row for row, frame in enumerate(clip["frames"])}
+            rows.append([position[i] for i in queue_indices(t - back, model_config.queue_length, stride)] + [position[t - back]])
+        features = torch.from_numpy(np.stack([c["features"][r] for c, r in zip(clips, rows)]))  # [B, L+1, H', W', C]
+        inputs = {"current": features[:, -1], "queue": features[:, :-1], "current_cue": None, "queue_cue": None,
+                  "valid": torch.tensor([t - back >= 0 for t in times])}
+        if model_config.cue_channels:
+            cue = torch.from_numpy(np.stack([c["cue"][r] for c, r in zip(clips, rows)]))
+            inputs["current_cue"], inputs["queue_cue"] = cue[:, -1], cue[:, :-1]
+        return inputs
+
+    batch = frame_inputs(0)
     masks = torch.from_numpy(np.stack([c["mask"] for c in clips])).float()  # [B, H, W]
     size = (max(1, round(masks.shape[1] * config.target_scale)), max(1, round(masks.shape[2] * config.target_scale)))
-    batch = {
-        "current": features[:, -1],
-        "queue": features[:, :-1],
-        "target": F.interpolate(masks[:, None], size=size, mode="area")[:, 0],
-        "current_cue": None,
-        "queue_cue": None,
-    }
-    if model_config.cue_channels:
-        cue = torch.from_numpy(np.stack([c["cue"] for c in clips]))
-        batch["current_cue"], batch["queue_cue"] = cue[:, -1], cue[:, :-1]
+    batch["target"] = F.interpolate(masks[:, None], size=size, mode="area")[:, 0]
+    batch["prior"], batch["history"] = None, [frame_inputs(back) for back in range(steps - 1, 0, -1)]
+    if model_config.mask_feedback:
+        previous = torch.from_numpy(np.stack([c["previous_mask"] for c in clips])).float()[:, None]  # [B, 1, H, W]
+        on_grid = F.interpolate(previous, size=tuple(batch["current"].shape[1:3]), mode="area")[:, 0].numpy()  # [B, H', W']
+        batch["prior"] = torch.from_numpy(np.stack([
+            perturbed_prior(p, rng, config) if t - steps >= 0 else np.zeros_like(p)  # at the start: exactly nothing, as in inference
+            for p, t in zip(on_grid, times)
+        ]))
     return batch
+
+
+def fed_back_prior(model: GMM, batch: dict) -> torch.Tensor | None:
+    """The previous-frame probability for the batch's last frame: the perturbed ground truth run
+    forward through the ``history`` frames with the model's own outputs (no gradient, eval mode)."""
+    prior = batch["prior"]
+    if not batch["history"]:
+        return prior
+    was_training = model.training
+    model.eval()
+    with torch.no_grad():
+        for inputs in batch["history"]:
+            prob = torch.sigmoid(model(inputs["current"], inputs["queue"], inputs["current_cue"], inputs["queue_cue"], prior))
+            prior = torch.where(inputs["valid"][:, None, None], prob, prior)  # before the start: still nothing known
+    model.train(was_training)
+    return prior
 
 
 def upsample_logits(logits: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -315,7 +397,8 @@ def train_gmm(
         model.train()
         torch.manual_seed(train_config.seed * 1_000_003 + step)  # dropout of this step
         batch = sample_batch(train_sequences, model_config, train_config, step)
-        logits = model(batch["current"], batch["queue"], batch["current_cue"], batch["queue_cue"])
+        prior = fed_back_prior(model, batch)
+        logits = model(batch["current"], batch["queue"], batch["current_cue"], batch["queue_cue"], prior)
         losses = combined_loss(upsample_logits(logits, tuple(batch["target"].shape[1:])), batch["target"], train_config)
         optimizer.zero_grad()
         losses["total"].backward()
