@@ -72,7 +72,9 @@ class GMMConfig:
     """Dropout on tokens and inside the head during training."""
     mask_feedback: bool = False
     """Add the previous frame's predicted probability per patch (a learned embedding of it) to the
-    current token: memory for movers that stop. Training feeds a perturbed ground truth of t-1."""
+    current token: memory for movers that stop. Trained by unrolling a few frames on the model's own
+    outputs (``TrainConfig.feedback_steps``). False here so that checkpoints from before the option
+    load unchanged; the catalog's default turns it on."""
 
     def __post_init__(self) -> None:
         if self.model_dim % self.heads:
