@@ -69,8 +69,9 @@ class TrainConfig:
     prior_noise: float = 0.15
     """Mask feedback only: standard deviation of the noise added to the previous-frame probability."""
     prior_clutter: float = 0.3
-    """Mask feedback only: probability of a false rectangle in the previous-frame probability and,
-    independently, of an erased one (the mistakes the model's own output makes)."""
+    """Mask feedback only: probability, each drawn independently, of shifting the previous-frame
+    probability by a patch, of a false rectangle in it and of an erased one (the mistakes the
+    model's own output makes)."""
     feedback_steps: int = 5
     """Mask feedback only: consecutive frames each clip is run through, feeding the model's own
     probability forward (the first frame gets the perturbed ground truth of the frame before it);
