@@ -33,7 +33,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.errors import InputDataError  # noqa: E402
 from ggd_flow.features.dinov2 import DINOV2_MODELS, DinoVisionTransformer  # noqa: E402
-from ggd_flow.features.extract import PRECISIONS, Backbone, extract_patch_features, frames_to_input, load_backbone  # noqa: E402
+from ggd_flow.features.extract import (  # noqa: E402
+    PRECISIONS,
+    Backbone,
+    extract_patch_features,
+    for_inference,
+    frames_to_input,
+    load_backbone,
+)
 from ggd_flow.features.grid import feature_input_size  # noqa: E402
 
 SHARED_TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum" / "fr2_desk_20" / "rgb"
@@ -92,8 +99,9 @@ def backbone_for_timing(name: str, precision: str) -> tuple[Backbone, bool]:
                 torch.nn.init.zeros_(parameter)
             else:
                 torch.nn.init.normal_(parameter, std=0.02)
-        module = module.fused_for_inference().to(torch.bfloat16 if precision == "bf16" else torch.float32)
-        return Backbone(name, module, Path("<random weights>"), "", module.config.embed_dim, torch.device("cpu"), precision), False
+        cpu = torch.device("cpu")
+        module = for_inference(module, precision, cpu)
+        return Backbone(name, module, Path("<random weights>"), "", module.config.embed_dim, cpu, precision), False
 
 
 def test_frames(size_hw: tuple[int, int], count: int) -> np.ndarray:  # [count, H, W, 3] uint8

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
 from ggd_flow.metrics.masks import sequence_scores  # noqa: E402
 from ggd_flow.motion.gmm import GMM  # noqa: E402
-from ggd_flow.motion.infer import evaluate_gmm, load_gmm, predict_sequence  # noqa: E402
+from ggd_flow.motion.infer import evaluate_gmm, load_gmm, predict_training_sequence  # noqa: E402
 from ggd_flow.motion.postprocess import binarize, classical_motion_prob  # noqa: E402
 from ggd_flow.motion.train import TrainConfig, TrainingSequence, model_config_from_params, train_gmm  # noqa: E402
 
@@ -82,12 +82,7 @@ def score(masks_by_seq: dict[str, list[np.ndarray]], gts: dict[str, TrainingSequ
 
 
 def gmm_masks(model: GMM, sequences: dict[str, TrainingSequence], radius: int) -> dict[str, list[np.ndarray]]:
-    out = {}
-    for seq, data in sequences.items():
-        cues = (data.cue[i] for i in range(len(data))) if model.config.cue_channels else None
-        features = (data.features[i] for i in range(len(data)))
-        out[seq] = [p.mask for p in predict_sequence(model, features, cues, tuple(data.masks.shape[1:]), radius)]
-    return out
+    return {seq: [p.mask for p in predict_training_sequence(model, data, radius)] for seq, data in sequences.items()}
 
 
 def main() -> None:

@@ -181,14 +181,21 @@ def load_backbone(
         raise InputDataError(f"{path} holds a {type(state_dict).__name__}, not a state_dict; use the official {name} checkpoint")
     if name in DINOV2_MODELS:
         config = DINOV2_MODELS[name][0]
-        module = build_dinov2(asdict(config), state_dict, source=str(path)).fused_for_inference()
+        module = build_dinov2(asdict(config), state_dict, source=str(path))
         feature_dim = config.embed_dim
     else:
-        module = build_alike(name, state_dict, source=str(path)).fused_for_inference()
+        module = build_alike(name, state_dict, source=str(path))
         feature_dim = module.dim
     torch_device = torch.device(device)
+    return Backbone(name, for_inference(module, precision, torch_device), path, sha256_of_file(path), feature_dim,
+                    torch_device, precision)
+
+
+def for_inference(module: torch.nn.Module, precision: str, device: torch.device) -> torch.nn.Module:
+    """A backbone as extraction runs it: normalisations folded (``fused_for_inference``), on
+    ``device``, with bfloat16 weights for ``precision="bf16"``."""
     dtype = torch.bfloat16 if precision == "bf16" else torch.float32
-    return Backbone(name, module.to(torch_device, dtype), path, sha256_of_file(path), feature_dim, torch_device, precision)
+    return module.fused_for_inference().to(device, dtype)
 
 
 def frames_to_input(frames: np.ndarray, patch_size: int) -> torch.Tensor:

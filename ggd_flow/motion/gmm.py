@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ggd_flow.config import config_from_dict
 from ggd_flow.errors import InputDataError
 
 
@@ -87,11 +88,7 @@ class GMMConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> "GMMConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(values) - known
-        if unknown:
-            raise ValueError(f"unknown GMMConfig fields {sorted(unknown)}")
-        return cls(**values)
+        return config_from_dict(cls, values, "the GMM config", error=ValueError)
 
 
 @functools.lru_cache(maxsize=16)

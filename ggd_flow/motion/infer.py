@@ -99,16 +99,21 @@ def predict_sequence(
         yield FramePrediction(prob, binarize(prob, dilation_radius))
 
 
+def predict_training_sequence(model: GMM, sequence: TrainingSequence, dilation_radius: int) -> Iterator[FramePrediction]:
+    """:func:`predict_sequence` over a :class:`TrainingSequence` (its cue only if the model uses one),
+    at the size of its ground-truth masks."""
+    features = (sequence.features[i] for i in range(len(sequence)))
+    cues = None if sequence.cue is None or not model.config.cue_channels else (sequence.cue[i] for i in range(len(sequence)))
+    return predict_sequence(model, features, cues, tuple(sequence.masks.shape[1:]), dilation_radius)
+
+
 def evaluate_gmm(model: GMM, sequences: Iterable[TrainingSequence], dilation_radius: int) -> dict[str, float]:
     """Validation J: mean over sequences of the per-frame IoU (both empty = 1) of the causal masks."""
     per_sequence = []
     for sequence in sequences:
-        frame_hw = tuple(sequence.masks.shape[1:])
-        features = (sequence.features[i] for i in range(len(sequence)))
-        cues = None if sequence.cue is None or not model.config.cue_channels else (sequence.cue[i] for i in range(len(sequence)))
         scores = [
             jaccard(prediction.mask, np.asarray(sequence.masks[i], bool))
-            for i, prediction in enumerate(predict_sequence(model, features, cues, frame_hw, dilation_radius))
+            for i, prediction in enumerate(predict_training_sequence(model, sequence, dilation_radius))
         ]
         per_sequence.append(float(np.mean(scores)))
     return {"J": float(np.mean(per_sequence)) if per_sequence else 0.0}

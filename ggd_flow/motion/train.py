@@ -267,12 +267,14 @@ def sample_batch(
         times.append(t)
         strides.append(stride)
 
+    positions = [{int(frame): row for row, frame in enumerate(clip["frames"])} for clip in clips]  # frame -> row
+
     def frame_inputs(back: int) -> dict:
         """Current frame ``t - back`` of every clip with its queue, stacked over the batch."""
-        rows = []
-        for clip, t, stride in zip(clips, times, strides):
-            position = {int(frame): row for row, frame in enumerate(clip["frames"])}
-            rows.append([position[i] for i in queue_indices(t - back, model_config.queue_length, stride)] + [position[t - back]])
+        rows = [
+            [position[i] for i in queue_indices(t - back, model_config.queue_length, stride)] + [position[t - back]]
+            for position, t, stride in zip(positions, times, strides)
+        ]
         features = torch.from_numpy(np.stack([c["features"][r] for c, r in zip(clips, rows)]))  # [B, L+1, H', W', C]
         inputs = {"current": features[:, -1], "queue": features[:, :-1], "current_cue": None, "queue_cue": None,
                   "valid": torch.tensor([t - back >= 0 for t in times])}
