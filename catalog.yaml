@@ -53,6 +53,7 @@ params:
     threads: 0               # torch threads (0: one per core given to this worker)
     precision: fp32          # fp32 | bf16-autocast | bf16 (whole network in bfloat16); see docs/features.md for speed and accuracy
     device: cpu              # cpu | cuda
+    compile: false           # torch.compile the network (needs a C++ compiler; one-off compile; faster, see docs/features.md)
   flow:
     dis_preset: medium       # OpenCV DIS preset: ultrafast | fast | medium (see docs/motion_cue.md for speed/J)
     ego_motion: homography   # global motion removed from the flow: homography | fundamental | none
@@ -98,6 +99,23 @@ params:
     prior_clutter: 0.3       # mask feedback: probability of a shift, a false and an erased rectangle in it
     feedback_steps: 5        # mask feedback: frames each clip runs through in order, the model's own output fed forward
     val_dilation_radius: ${masks.dilation_radius}  # dilation used when scoring validation masks
+    refine: true             # then train the pixel refiner (frame RGB + dense residual sharpen the patch logits; docs/gmm.md)
+    refiner:                 # its architecture (ggd_flow.motion.refine.RefinerConfig)
+      width: 16              # hidden channels
+      dilations: [1, 2, 4, 8]  # one residual 3x3 conv per entry (receptive field 33 px)
+      use_rgb: true          # image edges as input
+      use_residual: true     # the flow stage's dense ego-motion residual as input
+    refiner_training:        # its optimisation, the GMM frozen (ggd_flow.motion.refine.RefinerTrainConfig)
+      steps: 4000            # maximum optimiser steps
+      batch_size: 8          # crops per step
+      crop: 128              # square full-resolution training crops (pixels)
+      lr: 0.001              # AdamW learning rate, cosine decay to 5 %
+      eval_every: 500        # steps between validation passes (early stopping)
+      patience: 3            # validation passes without improvement before stopping
+      logit_noise: 0.0       # Gaussian noise on the GMM's patch logits of a crop (its training-set outputs are too good)
+      logit_scale: 0.0       # patch logits of a crop scaled by exp(u), u uniform in +-logit_scale
+      toy_fraction: ${gmm.toy_fraction}  # fraction of crops from toy sequences
+      seed: ${gmm.seed}      # seed of initialisation and crops
   masks:
     model: shipped           # shipped (ggd_flow/motion/weights/gmm_<backbone>.pt) | trained (data/models/gmm/<backbone>.pt, runs gmm_train)
     dilation_radius: 2       # disk radius (pixels) for dilating the Otsu mask

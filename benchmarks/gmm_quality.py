@@ -12,7 +12,9 @@ DAVIS validation split and over the unseen toy sequences (default: toy_walker an
 in the training list). Baselines: the classical residual + Otsu mask (from the flow stage's
 residual) and the empty mask. Prints one table (J and F, mean over sequences) and writes the
 per-frame scores of every method to ``--out/<method>.parquet``. ``--shipped`` also scores the
-shipped model.
+shipped model, with and without its pixel refiner; ``--refiner-variants`` trains refiners on that
+model's frozen GMM (the GMM variants are scored without a refiner, so compare them with
+"shipped GMM, no refiner").
 """
 
 from __future__ import annotations
@@ -33,8 +35,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
 from ggd_flow.metrics.masks import sequence_scores  # noqa: E402
 from ggd_flow.motion.gmm import GMM  # noqa: E402
-from ggd_flow.motion.infer import evaluate_gmm, load_gmm, predict_training_sequence  # noqa: E402
+from ggd_flow.motion.infer import evaluate_gmm, load_gmm, load_refiner, predict_training_sequence  # noqa: E402
 from ggd_flow.motion.postprocess import binarize, classical_motion_prob  # noqa: E402
+from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, RefinerTrainConfig, train_refiner  # noqa: E402
 from ggd_flow.motion.train import TrainConfig, TrainingSequence, model_config_from_params, train_gmm  # noqa: E402
 
 VARIANTS: dict[str, dict] = {
@@ -50,8 +53,18 @@ VARIANTS: dict[str, dict] = {
 }
 """Variant name -> overrides of the catalog's ``gmm:`` block."""
 
+REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
+    "refiner (default)": ({}, {}),
+    "refiner without RGB": ({"use_rgb": False}, {}),
+    "refiner without residual": ({"use_residual": False}, {}),
+    "refiner width 32": ({"width": 32}, {}),
+    "refiner, noisy GMM logits": ({}, {"logit_noise": 1.0, "logit_scale": 0.5}),
+}
+"""Refiner variant name -> overrides of the catalog's ``gmm.refiner:`` and ``gmm.refiner_training:`` blocks."""
+
 
 def load_sequence(catalog, seq: str, use_cue: bool) -> TrainingSequence:
+    """Everything a GMM or its refiner reads, in memory."""
     import zarr
 
     def open_(name):
@@ -64,6 +77,8 @@ def load_sequence(catalog, seq: str, use_cue: bool) -> TrainingSequence:
         masks=np.asarray(open_("gt_masks")[:], bool),
         cue=np.asarray(flow["cue"][:], np.float32) if use_cue else None,
         synthetic=catalog.sequences[seq].get("source") == "toy",
+        frames=np.asarray(open_("frames")[:]),
+        residual=np.asarray(flow["residual"][:]),
     )
 
 
@@ -81,8 +96,10 @@ def score(masks_by_seq: dict[str, list[np.ndarray]], gts: dict[str, TrainingSequ
     return pd.concat(tables, ignore_index=True), means
 
 
-def gmm_masks(model: GMM, sequences: dict[str, TrainingSequence], radius: int) -> dict[str, list[np.ndarray]]:
-    return {seq: [p.mask for p in predict_training_sequence(model, data, radius)] for seq, data in sequences.items()}
+def gmm_masks(
+    model: GMM, sequences: dict[str, TrainingSequence], radius: int, refiner: MaskRefiner | None = None
+) -> dict[str, list[np.ndarray]]:
+    return {seq: [p.mask for p in predict_training_sequence(model, data, radius, refiner)] for seq, data in sequences.items()}
 
 
 def main() -> None:
@@ -93,7 +110,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="override gmm.steps")
     parser.add_argument("--toy-test", nargs="+", default=["toy_walker", "toy_crowd"])
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="none: baselines (and --shipped) only")
-    parser.add_argument("--shipped", default=None, help="also score this shipped checkpoint (.pt)")
+    parser.add_argument("--shipped", default=None, help="also score this shipped checkpoint (.pt), with and without its refiner")
+    parser.add_argument("--refiner-variants", nargs="*", default=[], choices=list(REFINER_VARIANTS),
+                        help="train these refiners on the --shipped model's GMM (frozen)")
     parser.add_argument("--out", default=None, help="folder for per-frame parquet files (and each variant's checkpoint)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
@@ -136,10 +155,31 @@ def main() -> None:
         s: [binarize(classical_motion_prob(np.asarray(flows[s]["residual"][i], np.float32)), radius) for i in range(len(data[s]))]
         for s in every}, {})
     report("empty mask", {s: [np.zeros(data[s].masks.shape[1:], bool)] * len(data[s]) for s in every}, {})
+    if args.refiner_variants and not args.shipped:
+        parser.error("--refiner-variants needs --shipped (the GMM they refine)")
     if args.shipped:
         checkpoint = torch.load(args.shipped, map_location="cpu", weights_only=True)
-        report("shipped model", gmm_masks(load_gmm(checkpoint, args.shipped), {s: data[s] for s in every}, radius),
+        shipped = load_gmm(checkpoint, args.shipped)
+        refiner = load_refiner(checkpoint, args.shipped)
+        tested = {s: data[s] for s in every}
+        if refiner is not None:
+            report("shipped model (GMM + refiner)", gmm_masks(shipped, tested, radius, refiner),
+                   {"train min": float("nan"), "best step": checkpoint["refiner"]["best_step"]})
+        report("shipped GMM, no refiner", gmm_masks(shipped, tested, radius),
                {"train min": float("nan"), "best step": checkpoint["best_step"]})
+        train = [data[s] for s in train_names]
+        val = [data[s] for s in val_names]
+        for name in args.refiner_variants:
+            architecture, training = REFINER_VARIANTS[name]
+            refiner_config = RefinerConfig.from_dict({**dict(params.get("refiner") or {}), **architecture})
+            training_config = RefinerTrainConfig.from_dict({**dict(params.get("refiner_training") or {}), **training})
+            began = time.monotonic()
+            entry = train_refiner(shipped, refiner_config, training_config,
+                                  TrainConfig.from_params(params), train,
+                                  lambda r: evaluate_gmm(shipped, val, radius, r), log=lambda line: print(f"  [{name}] {line}", flush=True))
+            minutes = (time.monotonic() - began) / 60
+            report(name, gmm_masks(shipped, tested, radius, load_refiner({"refiner": entry}, name)),
+                   {"train min": minutes, "best step": entry["best_step"]})
 
     for name in args.variants:
         overrides = {**params, **common, **VARIANTS[name]}

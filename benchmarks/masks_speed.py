@@ -4,8 +4,9 @@ reference that re-projects all L queued frames for every frame, measured in the 
 
     nice -n 10 .venv/bin/python benchmarks/masks_speed.py [--frames 120] [--threads 1] [--repeats 3] [--model PATH]
 
-Rows: model only (cached stream / uncached reference), and the full per-frame path of the stage
-(cached stream + bilinear upsampling to 224x294 + sigmoid + Otsu + dilation).
+Rows: model only (cached stream / uncached reference), the full per-frame path of the stage
+(cached stream + bilinear upsampling to 224x294 + sigmoid + Otsu + dilation), and that path with
+the pixel refiner (the model's own, or a default-config one) at 224x294.
 """
 
 from __future__ import annotations
@@ -15,12 +16,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream  # noqa: E402
-from ggd_flow.motion.infer import load_gmm, predict_sequence  # noqa: E402
+from ggd_flow.motion.infer import load_gmm, load_refiner, predict_sequence  # noqa: E402
+from ggd_flow.motion.refine import MaskRefiner, RefinerConfig  # noqa: E402
 
 GRID = (16, 21)
 PATCH = 14
@@ -44,9 +47,13 @@ def cached(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
         stream.step(features[t], cues[t])
 
 
-def full_path(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
-    frame_hw = (GRID[0] * PATCH, GRID[1] * PATCH)
-    for _ in predict_sequence(model, features.numpy(), cues.numpy(), frame_hw, dilation_radius=2):
+FRAME_HW = (GRID[0] * PATCH, GRID[1] * PATCH)
+
+
+def full_path(model: GMM, features: torch.Tensor, cues: torch.Tensor, refiner: MaskRefiner | None = None,
+              frames: np.ndarray | None = None, residuals: np.ndarray | None = None) -> None:
+    for _ in predict_sequence(model, features.numpy(), None if cues is None else cues.numpy(), FRAME_HW,
+                              dilation_radius=2, refiner=refiner, frames=frames, residuals=residuals):
         pass
 
 
@@ -59,18 +66,25 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    if args.model:
-        model = load_gmm(torch.load(args.model, map_location="cpu", weights_only=True), args.model)
-    else:
-        model = GMM(GMMConfig(queue_length=12)).eval()
+    checkpoint = torch.load(args.model, map_location="cpu", weights_only=True) if args.model else None
+    model = load_gmm(checkpoint, args.model) if checkpoint else GMM(GMMConfig(queue_length=12)).eval()
+    refiner = (load_refiner(checkpoint, args.model) if checkpoint else None) or MaskRefiner(RefinerConfig()).eval()
     config = model.config
     assert config.queue_length == 12, f"the benchmark is defined for L = 12, the model has {config.queue_length}"
     features = torch.nn.functional.normalize(torch.randn((args.frames, *GRID, config.feature_dim)), dim=-1)
     cues = torch.randn((args.frames, *GRID, max(config.cue_channels, 1)))[..., : config.cue_channels]
     if not config.cue_channels:
         cues = None
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, (args.frames, *FRAME_HW, 3), dtype=np.uint8)
+    residuals = rng.normal(0, 1, (args.frames, *FRAME_HW, 2)).astype(np.float16)
+
+    def refined_path(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
+        full_path(model, features, cues, refiner, frames, residuals)
+
     paths = (("model, cached stream", cached), ("model, uncached reference", uncached),
-             ("stage path (cached + upsample + Otsu + dilation)", full_path))
+             ("stage path (cached + upsample + Otsu + dilation)", full_path),
+             ("stage path + pixel refiner", refined_path))
     best = {name: float("inf") for name, _ in paths}
     for name, fn in paths:
         fn(model, features[:5], None if cues is None else cues[:5])  # warm-up

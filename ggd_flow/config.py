@@ -17,3 +17,11 @@ def config_from_dict(cls: type[ConfigT], values: dict[str, Any], where: str, err
     if unknown:
         raise error(f"unknown key(s) {unknown} in {where}; known keys: {sorted(known)}")
     return cls(**values)
+
+
+def require_numbers(config: Any, where: str) -> None:
+    """Raise CatalogError unless every field of the dataclass ``config`` is an int or float (not a bool)."""
+    for f in fields(config):
+        value = getattr(config, f.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise CatalogError(f"{where}.{f.name} is {value!r}; it must be a number (default {f.default})")

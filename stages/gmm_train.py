@@ -5,7 +5,8 @@ Runs only when asked for (``ggd-flow run --stage gmm_train``) or when ``masks.mo
 makes the masks stage need it. The split is ``gmm.train_sequences`` / ``gmm.val_sequences``;
 toy sequences in it count as synthetic (drawn with probability ``gmm.toy_fraction``). While it
 trains, a resumable checkpoint ``<backbone>.resume.pt`` is kept next to the output, so a killed
-run continues where it stopped; it is deleted when training ends.
+run continues where it stopped; it is deleted when training ends. With ``gmm.refine`` the pixel
+refiner is trained next on the frozen GMM's outputs and stored in the same checkpoint.
 """
 
 from __future__ import annotations
@@ -36,11 +37,13 @@ def split_sequences(ctx: StepContext) -> tuple[list[str], list[str]]:
 
 def training_inputs(ctx: StepContext) -> list[InputRef]:
     train, val = split_sequences(ctx)
-    return [InputRef(name, seq) for seq in train + val for name in ("features", "flow", "gt_masks")]
+    names = ("features", "flow", "gt_masks") + (("frames",) if ctx.param("gmm.refine") else ())
+    return [InputRef(name, seq) for seq in train + val for name in names]
 
 
-def load_sequence(ctx: StepContext, seq: str, use_cue: bool):
-    """One sequence's arrays, read into memory (features float16 as stored: a few MB per sequence)."""
+def load_sequence(ctx: StepContext, seq: str, use_cue: bool, pixels: bool = False):
+    """One sequence's arrays, read into memory (features float16 as stored: a few MB per sequence;
+    with ``pixels`` also the RGB frames and the dense residual the refiner trains on, ~10 MB more)."""
     import numpy as np
 
     from ggd_flow.errors import InputDataError
@@ -49,10 +52,13 @@ def load_sequence(ctx: StepContext, seq: str, use_cue: bool):
     features = ctx.load("features", seq)
     masks = ctx.load("gt_masks", seq)
     flow = ctx.load("flow", seq)
-    if features.shape[0] != masks.shape[0] or flow["cue"].shape[:3] != features.shape[:3]:
+    frames = ctx.load("frames", seq) if pixels else None
+    if (features.shape[0] != masks.shape[0] or flow["cue"].shape[:3] != features.shape[:3]
+            or (pixels and (frames.shape[:3] != masks.shape or flow["residual"].shape[:3] != masks.shape))):
         raise InputDataError(
-            f"sequence '{seq}': features {features.shape}, gt_masks {masks.shape} and flow cue {flow['cue'].shape} "
-            "disagree on frames or patch grid; re-run features and flow for it"
+            f"sequence '{seq}': features {features.shape}, gt_masks {masks.shape}, flow cue {flow['cue'].shape}"
+            + (f", frames {frames.shape} and flow residual {flow['residual'].shape}" if pixels else "")
+            + " disagree on frames, size or patch grid; re-run ingest, features and flow for it"
         )
     return TrainingSequence(
         name=seq,
@@ -60,6 +66,8 @@ def load_sequence(ctx: StepContext, seq: str, use_cue: bool):
         masks=np.asarray(masks[:], bool),
         cue=np.asarray(flow["cue"][:], np.float32) if use_cue else None,
         synthetic=ctx.catalog.sequences[seq].get("source") == "toy",
+        frames=np.asarray(frames[:]) if pixels else None,
+        residual=np.asarray(flow["residual"][:]) if pixels else None,
     )
 
 
@@ -69,7 +77,8 @@ def run(ctx: StepContext) -> dict:
     import torch
 
     from ggd_flow.errors import InputDataError
-    from ggd_flow.motion.infer import evaluate_gmm
+    from ggd_flow.motion.infer import evaluate_gmm, load_gmm
+    from ggd_flow.motion.refine import RefinerConfig, RefinerTrainConfig, train_refiner
     from ggd_flow.motion.train import TrainConfig, model_config_from_params, train_gmm
 
     if ctx.torch_threads:
@@ -77,8 +86,9 @@ def run(ctx: StepContext) -> dict:
     train_names, val_names = split_sequences(ctx)
     params = dict(ctx.param("gmm"))
     use_cue = bool(params.get("use_cue", True))
-    train = [load_sequence(ctx, s, use_cue) for s in ctx.progress(train_names, desc="loading training sequences")]
-    val = [load_sequence(ctx, s, use_cue) for s in ctx.progress(val_names, desc="loading validation sequences")]
+    refine = bool(params.get("refine", False))
+    train = [load_sequence(ctx, s, use_cue, refine) for s in ctx.progress(train_names, desc="loading training sequences")]
+    val = [load_sequence(ctx, s, use_cue, refine) for s in ctx.progress(val_names, desc="loading validation sequences")]
     attrs = dict(ctx.load("features", train_names[0]).attrs)
     backbone, patch_size = attrs.get("backbone"), attrs.get("patch_size")
     for seq in train_names + val_names:
@@ -119,14 +129,29 @@ def run(ctx: StepContext) -> dict:
         torch.save(checkpoint, resume_path.with_suffix(".tmp"))
         resume_path.with_suffix(".tmp").replace(resume_path)
 
-    result = train_gmm(
-        model_config, train_config, train, lambda model: evaluate_gmm(model, val, dilation_radius), meta,
-        resume=resume, on_checkpoint=keep, log=ctx.log.info,
-    )
-    ctx.save("gmm_model", result.checkpoint)
+    if resume is not None and resume.get("gmm_finished"):
+        ctx.log.info("gmm_train: the GMM in %s is finished; training its refiner", resume_path)
+        checkpoint = {k: v for k, v in resume.items() if k not in ("last_state_dict", "gmm_finished")}
+    else:
+        checkpoint = train_gmm(
+            model_config, train_config, train, lambda model: evaluate_gmm(model, val, dilation_radius), meta,
+            resume=resume, on_checkpoint=keep, log=ctx.log.info,
+        ).checkpoint
+    summary = {"steps": checkpoint["step"], "best_step": checkpoint["best_step"], "val_J": round(checkpoint["metrics"]["J"], 4)}
+    if refine:
+        # The GMM phase is resumable; this phase (a few minutes) restarts from the finished GMM if killed.
+        keep({**checkpoint, "last_state_dict": checkpoint["state_dict"], "gmm_finished": True})
+        gmm = load_gmm(checkpoint, "the GMM just trained")
+        refiner_config = RefinerConfig.from_dict(dict(params.get("refiner") or {}))
+        refiner_training = RefinerTrainConfig.from_dict(dict(params.get("refiner_training") or {}))
+        checkpoint = {**checkpoint, "refiner": train_refiner(
+            gmm, refiner_config, refiner_training, train_config, train,
+            lambda refiner: evaluate_gmm(gmm, val, dilation_radius, refiner), log=ctx.log.info,
+        )}
+        summary["refined_val_J"] = round(checkpoint["refiner"]["metrics"]["J"], 4)
+    ctx.save("gmm_model", checkpoint)
     resume_path.unlink(missing_ok=True)
-    return {"steps": result.checkpoint["step"], "best_step": result.checkpoint["best_step"],
-            "val_J": round(result.checkpoint["metrics"]["J"], 4)}
+    return summary
 
 
 STAGE = Stage(

@@ -2,9 +2,9 @@
 
 Each sequence streams in frame order through the model's FIFO queue, so frame t's mask depends
 on frames <= t only. Writes ``04_masks/{seq}.zarr``: ``prob`` ``[N, H, W]`` float16 (bilinear
-upsampling of the patch logits, sigmoid) and ``mask`` ``[N, H, W]`` bool (Otsu per frame, empty
-when nothing moves, disk dilation of radius ``masks.dilation_radius``), at the size and in the
-order of ``frames.zarr``.
+upsampling of the patch logits, the model's pixel refiner if it has one, sigmoid) and ``mask``
+``[N, H, W]`` bool (Otsu per frame, empty when nothing moves, disk dilation of radius
+``masks.dilation_radius``), at the size and in the order of ``frames.zarr``.
 
 ``masks.model: shipped`` uses ``ggd_flow/motion/weights/gmm_<backbone>.pt``, whose content is in the
 fingerprint, so retraining the shipped model re-runs the stage.
@@ -63,24 +63,28 @@ def run(ctx: StepContext) -> dict:
 
     from ggd_flow.engine.datasets import create_zarr_array
     from ggd_flow.errors import InputDataError
-    from ggd_flow.motion.infer import check_compatible, load_gmm, predict_sequence
+    from ggd_flow.motion.infer import check_compatible, load_gmm, load_refiner, predict_sequence
 
     if ctx.torch_threads:
         torch.set_num_threads(ctx.torch_threads)
     checkpoint, source = load_checkpoint(ctx)
     frames = ctx.load("frames")  # [N, H, W, 3] uint8, lazy
     features = ctx.load("features")  # [N, H', W', C] float16, lazy
-    cues = ctx.load("flow")["cue"]  # [N, H', W', 2] float32, lazy
+    flow = ctx.load("flow")
+    cues = flow["cue"]  # [N, H', W', 2] float32, lazy
     count, height, width = frames.shape[:3]
     attrs = dict(features.attrs)
     check_compatible(checkpoint, str(source), attrs.get("backbone"), int(features.shape[-1]), attrs.get("patch_size"),
                      cue_available=True)
-    if features.shape[0] != count or cues.shape[:3] != features.shape[:3]:
-        raise InputDataError(
-            f"{ctx.input_path('features')} {features.shape} / flow cue {cues.shape} do not match "
-            f"{ctx.input_path('frames')} {frames.shape}; re-run the features and flow stages"
-        )
     model = load_gmm(checkpoint, str(source))
+    refiner = load_refiner(checkpoint, str(source))
+    residuals = flow["residual"]  # [N, H, W, 2] float16 pixels, lazy; read only with a refiner
+    if (features.shape[0] != count or cues.shape[:3] != features.shape[:3]
+            or (refiner is not None and residuals.shape[:3] != frames.shape[:3])):
+        raise InputDataError(
+            f"{ctx.input_path('features')} {features.shape} / flow cue {cues.shape} / flow residual {residuals.shape} "
+            f"do not match {ctx.input_path('frames')} {frames.shape}; re-run the features and flow stages"
+        )
     radius = int(ctx.param("masks.dilation_radius"))
     model_sha256 = hashlib.sha256(Path(source).read_bytes()).hexdigest()
     path = ctx.output_path("masks")
@@ -90,7 +94,11 @@ def run(ctx: StepContext) -> dict:
     feature_stream = (np.asarray(features[i], np.float32) for i in range(count))
     cue_stream = (np.asarray(cues[i], np.float32) for i in range(count)) if use_cue else None
     moving_frames = 0
-    predictions = predict_sequence(model, feature_stream, cue_stream, (height, width), radius)
+    pixel_streams = {}
+    if refiner is not None:
+        pixel_streams = {"frames": (np.asarray(frames[i]) for i in range(count)),
+                         "residuals": (np.asarray(residuals[i]) for i in range(count))}
+    predictions = predict_sequence(model, feature_stream, cue_stream, (height, width), radius, refiner, **pixel_streams)
     for index, prediction in enumerate(ctx.progress(predictions, total=count)):
         prob_out[index] = prediction.prob.astype(np.float16)
         mask_out[index] = prediction.mask
@@ -104,6 +112,7 @@ def run(ctx: StepContext) -> dict:
             "queue_length": model.config.queue_length,
             "motion_cue": use_cue,
             "mask_feedback": model.config.mask_feedback,
+            "pixel_refiner": refiner is not None,
             "threshold_rule": "Otsu per frame on prob (256 bins); empty when max(prob) < 0.5 or the Otsu class "
                               "means differ by < 0.2 (ggd_flow.motion.postprocess.binarize)",
             "dilation_radius": radius,

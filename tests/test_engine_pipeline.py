@@ -195,3 +195,12 @@ def test_on_demand_stage_runs_only_when_asked(fake_catalog):
     pipeline = make_pipeline(fake_catalog)
     assert all(step.key[0] != "audit" for step in pipeline.plan()[0])
     assert [s.key for s in pipeline.plan(stage="audit", seqs=["beta"])[0]] == [("make", "beta"), ("audit", "beta")]
+
+
+def test_stale_reasons_group_changed_inputs_per_dataset():
+    from ggd_flow.engine.runner import _differences
+
+    old = {"inputs": {"features@a": "1", "features@b": "1", "flow@a": "1", "frames@a": "1"}}
+    new = {"inputs": {"features@a": "2", "features@b": "2", "flow@a": "2", "frames@a": "1"}}
+    assert _differences(old, new) == ["input 'features' changed (2 sequences)", "input 'flow' changed"]
+    assert _differences(old, old) == ["fingerprint changed"]

@@ -22,6 +22,10 @@ TRAIN = [
     "gmm.eval_every=6",
     "gmm.batch_size=2",
     "gmm.queue_length=3",
+    "gmm.refiner_training.steps=8",
+    "gmm.refiner_training.eval_every=4",
+    "gmm.refiner_training.batch_size=2",
+    "gmm.refiner_training.crop=48",
 ]
 
 
@@ -50,7 +54,30 @@ def test_trained_model_checkpoint_records_its_provenance(trained):
     assert checkpoint["split"] == {"train": ["toy_walker_ci"], "val": ["toy_crowd_ci"]}
     assert checkpoint["config"]["queue_length"] == 3 and checkpoint["cue"]["channels"] == 2
     assert "J" in checkpoint["metrics"] and "optimizer" not in checkpoint
+    refiner = checkpoint["refiner"]
+    assert refiner["config"]["width"] == 16 and refiner["train_config"]["crop"] == 48
+    assert [h["step"] for h in refiner["history"]] == [0, 4, 8]
+    assert refiner["history"][0]["val_J"] == pytest.approx(checkpoint["metrics"]["J"])  # step 0: the GMM alone
     assert not (trained / "models" / "gmm" / "alike-n.resume.pt").exists()
+
+
+def test_killed_refiner_phase_resumes_from_the_finished_gmm(trained, tmp_path, caplog):
+    """A resume file marked gmm_finished (written before the refiner phase) skips GMM training."""
+    data_dir = tmp_path / "data"
+    shutil.copytree(trained, data_dir)
+    model_dir = data_dir / "models" / "gmm"
+    checkpoint = torch.load(model_dir / "alike-n.pt", weights_only=True)
+    gmm_only = {k: v for k, v in checkpoint.items() if k != "refiner"}
+    torch.save({**gmm_only, "last_state_dict": gmm_only["state_dict"], "gmm_finished": True}, model_dir / "alike-n.resume.pt")
+    p = pipeline(data_dir, TRAIN + ["masks.model=trained"])
+    with caplog.at_level("INFO"):
+        run(p, only="gmm_train", force=True)
+    assert "is finished; training its refiner" in caplog.text
+    again = torch.load(model_dir / "alike-n.pt", weights_only=True)
+    assert again["history"] == checkpoint["history"] and "refiner" in again
+    for key, value in checkpoint["state_dict"].items():
+        assert torch.equal(value, again["state_dict"][key]), key
+    assert not (model_dir / "alike-n.resume.pt").exists()
 
 
 def test_masks_artifact_matches_frames(trained):
@@ -62,7 +89,7 @@ def test_masks_artifact_matches_frames(trained):
     assert np.isfinite(prob).all() and prob.min() >= 0 and prob.max() <= 1
     attrs = dict(masks.attrs)
     assert attrs["queue_length"] == 3 and attrs["model"] == "trained" and len(attrs["model_sha256"]) == 64
-    assert attrs["dilation_radius"] == 2 and attrs["causal"] is True
+    assert attrs["dilation_radius"] == 2 and attrs["causal"] is True and attrs["pixel_refiner"] is True
 
 
 def test_second_run_is_a_noop_and_params_invalidate(trained):

@@ -396,9 +396,13 @@ def _differences(old: dict, new: dict) -> list[str]:
         reasons.append("generator or model changed")
     if old.get("sources") != new.get("sources"):
         reasons.append("source files changed")
+    changed_inputs: dict[str, int] = {}  # dataset -> how many of its sequences changed
     for name in sorted(set(old.get("inputs", {})) | set(new.get("inputs", {}))):
         if old.get("inputs", {}).get(name) != new.get("inputs", {}).get(name):
-            reasons.append(f"input '{name.split('@')[0]}' changed")
+            dataset = name.split("@")[0]
+            changed_inputs[dataset] = changed_inputs.get(dataset, 0) + 1
+    for dataset, count in changed_inputs.items():
+        reasons.append(f"input '{dataset}' changed" + (f" ({count} sequences)" if count > 1 else ""))
     return reasons or ["fingerprint changed"]
 
 

@@ -26,7 +26,9 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import asdict, dataclass
+from typing import Iterable, Iterator
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -335,3 +337,25 @@ class GMMStream:
             self.previous_prob = torch.sigmoid(logits)[None]
         self.frames_seen += 1
         return logits
+
+
+def stream_logits(
+    model: GMM,
+    features: Iterable[np.ndarray],  # yields [H', W', C] per frame, in order
+    cues: Iterable[np.ndarray] | None,  # yields [H', W', K] per frame, or None for a features-only model
+) -> Iterator[torch.Tensor]:  # yields [H', W'] patch logits per frame
+    """A sequence through :class:`GMMStream`, causally: frame t's logits are yielded before frame
+    t+1 is read."""
+    stream: GMMStream | None = None
+    cue_iter = iter(cues) if cues is not None else None
+    for index, frame_features in enumerate(features):
+        frame_features = torch.as_tensor(np.asarray(frame_features, np.float32))
+        cue = None
+        if cue_iter is not None:
+            try:
+                cue = torch.as_tensor(np.asarray(next(cue_iter), np.float32))
+            except StopIteration:
+                raise InputDataError(f"the motion cue ends before frame {index}; rerun the flow stage", frame=index) from None
+        if stream is None:
+            stream = GMMStream(model, tuple(frame_features.shape[:2]))
+        yield stream.step(frame_features, cue)

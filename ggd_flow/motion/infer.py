@@ -1,8 +1,8 @@
 """GMM inference: checkpoint dict -> model, compatibility checks, causal per-sequence prediction.
 
-``predict_sequence`` streams a sequence frame by frame through :class:`GMMStream`, so the mask of
-frame t depends on frames <= t only, then upsamples bilinearly to the frame size, applies the
-sigmoid and binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``).
+``predict_sequence`` streams a sequence frame by frame through ``GMMStream``, so the mask of
+frame t depends on frames <= t only, then upsamples bilinearly to the frame size, refines the
+logits at pixel level when the checkpoint has a refiner (``refine``), applies the sigmoid and binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``).
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ import torch
 
 from ggd_flow.errors import GGDError, InputDataError
 from ggd_flow.metrics.masks import jaccard
-from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream
+from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits
 from ggd_flow.motion.postprocess import binarize
+from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, pixel_inputs
 from ggd_flow.motion.train import CHECKPOINT_FORMAT, TrainingSequence, upsample_logits
 
 
@@ -75,45 +76,74 @@ def upsample_probability(logits: torch.Tensor, frame_hw: tuple[int, int]) -> np.
     return torch.sigmoid(upsample_logits(logits[None].float(), tuple(frame_hw))[0]).numpy()
 
 
+def load_refiner(checkpoint: dict, source: str) -> MaskRefiner | None:
+    """The pixel refiner stored with the GMM in ``checkpoint``, in eval mode; None if it has none."""
+    entry = checkpoint.get("refiner")
+    if entry is None:
+        return None
+    try:
+        refiner = MaskRefiner(RefinerConfig.from_dict(entry["config"]))
+        refiner.load_state_dict(entry["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:
+        raise ModelMismatchError(f"{source}: unreadable pixel refiner ({error}); retrain the model") from error
+    return refiner.eval()
+
+
 def predict_sequence(
     model: GMM,
     features: Iterable[np.ndarray],  # yields [H', W', C] per frame, in order
     cues: Iterable[np.ndarray] | None,  # yields [H', W', K] per frame, or None for a features-only model
     frame_hw: tuple[int, int],
     dilation_radius: int,
+    refiner: MaskRefiner | None = None,
+    frames: Iterable[np.ndarray] | None = None,  # yields [H, W, 3] uint8 RGB per frame (refiner only)
+    residuals: Iterable[np.ndarray] | None = None,  # yields [H, W, 2] residual pixels per frame (refiner only)
 ) -> Iterator[FramePrediction]:
-    """Causal prediction: frame t's output is yielded before frame t+1 is read."""
-    stream: GMMStream | None = None
-    cue_iter = iter(cues) if cues is not None else None
-    for index, frame_features in enumerate(features):
-        frame_features = torch.as_tensor(np.asarray(frame_features, np.float32))
-        cue = None
-        if cue_iter is not None:
+    """Causal prediction: frame t's output is yielded before frame t+1 is read. With ``refiner``,
+    frame t's upsampled logits are refined with frame t's RGB and residual before the sigmoid."""
+    if refiner is not None and ((refiner.config.use_rgb and frames is None) or (refiner.config.use_residual and residuals is None)):
+        raise ValueError("this model's pixel refiner needs the RGB frames and the flow residual")
+    frame_iter = iter(frames) if refiner is not None and refiner.config.use_rgb else None
+    residual_iter = iter(residuals) if refiner is not None and refiner.config.use_residual else None
+    for index, logits in enumerate(stream_logits(model, features, cues)):
+        upsampled = upsample_logits(logits[None].float(), tuple(frame_hw))  # [1, H, W]
+        if refiner is not None:
             try:
-                cue = torch.as_tensor(np.asarray(next(cue_iter), np.float32))
+                frame = None if frame_iter is None else np.asarray(next(frame_iter))[None]
+                residual = None if residual_iter is None else np.asarray(next(residual_iter))[None]
             except StopIteration:
-                raise InputDataError(f"the motion cue ends before frame {index}; rerun the flow stage", frame=index) from None
-        if stream is None:
-            stream = GMMStream(model, tuple(frame_features.shape[:2]))
-        prob = upsample_probability(stream.step(frame_features, cue), frame_hw)
+                raise InputDataError(f"the frames or the flow residual end before frame {index}; the refiner "
+                                     "needs both for every frame (rerun ingest and flow)", frame=index) from None
+            residual_t, rgb_t = pixel_inputs(refiner.config, frame, residual)
+            with torch.no_grad():
+                upsampled = refiner(upsampled[:, None], residual_t, rgb_t)[:, 0]
+        prob = torch.sigmoid(upsampled[0]).numpy()
         yield FramePrediction(prob, binarize(prob, dilation_radius))
 
 
-def predict_training_sequence(model: GMM, sequence: TrainingSequence, dilation_radius: int) -> Iterator[FramePrediction]:
-    """:func:`predict_sequence` over a :class:`TrainingSequence` (its cue only if the model uses one),
-    at the size of its ground-truth masks."""
-    features = (sequence.features[i] for i in range(len(sequence)))
-    cues = None if sequence.cue is None or not model.config.cue_channels else (sequence.cue[i] for i in range(len(sequence)))
-    return predict_sequence(model, features, cues, tuple(sequence.masks.shape[1:]), dilation_radius)
+def predict_training_sequence(
+    model: GMM, sequence: TrainingSequence, dilation_radius: int, refiner: MaskRefiner | None = None
+) -> Iterator[FramePrediction]:
+    """:func:`predict_sequence` over a :class:`TrainingSequence` (its cue only if the model uses one,
+    its frames and residual only with a refiner), at the size of its ground-truth masks."""
+
+    def per_frame(array):  # read lazily, frame by frame
+        return None if array is None else (array[i] for i in range(len(sequence)))
+
+    cues = per_frame(sequence.cue) if model.config.cue_channels else None
+    return predict_sequence(model, per_frame(sequence.features), cues, tuple(sequence.masks.shape[1:]),
+                            dilation_radius, refiner, per_frame(sequence.frames), per_frame(sequence.residual))
 
 
-def evaluate_gmm(model: GMM, sequences: Iterable[TrainingSequence], dilation_radius: int) -> dict[str, float]:
+def evaluate_gmm(
+    model: GMM, sequences: Iterable[TrainingSequence], dilation_radius: int, refiner: MaskRefiner | None = None
+) -> dict[str, float]:
     """Validation J: mean over sequences of the per-frame IoU (both empty = 1) of the causal masks."""
     per_sequence = []
     for sequence in sequences:
         scores = [
             jaccard(prediction.mask, np.asarray(sequence.masks[i], bool))
-            for i, prediction in enumerate(predict_training_sequence(model, sequence, dilation_radius))
+            for i, prediction in enumerate(predict_training_sequence(model, sequence, dilation_radius, refiner))
         ]
         per_sequence.append(float(np.mean(scores)))
     return {"J": float(np.mean(per_sequence)) if per_sequence else 0.0}

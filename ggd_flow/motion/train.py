@@ -17,6 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ggd_flow.config import require_numbers
 from ggd_flow.errors import CatalogError
 from ggd_flow.motion.gmm import GMM, GMMConfig
 
@@ -78,10 +79,7 @@ class TrainConfig:
     the loss is on the last. Trains on the model's own outputs, as inference feeds them."""
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise CatalogError(f"gmm.{f.name} is {value!r}; it must be a number (default {f.default})")
+        require_numbers(self, "gmm")
         if min(self.steps, self.batch_size, self.eval_every, self.max_stride, self.feedback_steps) < 1:
             raise CatalogError("gmm.steps, gmm.batch_size, gmm.eval_every, gmm.max_stride and gmm.feedback_steps must be >= 1")
 
@@ -117,6 +115,8 @@ class TrainingSequence:
     cue: object | None = None  # [N, H', W', K] float32, or None for a features-only model
     synthetic: bool = False
     """True for toy sequences (drawn with probability ``toy_fraction``)."""
+    frames: object | None = None  # [N, H, W, 3] uint8 RGB; needed only to train the pixel refiner
+    residual: object | None = None  # [N, H, W, 2] ego-motion residual in pixels (03_flow); refiner only
 
     def __post_init__(self) -> None:
         n = self.features.shape[0]
@@ -125,6 +125,11 @@ class TrainingSequence:
                 f"sequence '{self.name}': features {tuple(self.features.shape)}, masks {tuple(self.masks.shape)} and "
                 f"cue {None if self.cue is None else tuple(self.cue.shape)} disagree on frames or grid"
             )
+        for name, array, channels in (("frames", self.frames, 3), ("residual", self.residual, 2)):
+            if array is not None and tuple(array.shape) != (*self.masks.shape, channels):
+                raise ValueError(
+                    f"sequence '{self.name}': {name} {tuple(array.shape)} do not match masks {tuple(self.masks.shape)}"
+                )
 
     def __len__(self) -> int:
         return int(self.features.shape[0])
@@ -241,6 +246,16 @@ def perturbed_prior(previous: np.ndarray, rng: np.random.Generator, config: Trai
     return np.clip(prior, 0.0, 1.0).astype(np.float32)
 
 
+def draw_sequence(sequences: Sequence[TrainingSequence], toy_fraction: float, rng: np.random.Generator) -> TrainingSequence:
+    """A toy sequence with probability ``toy_fraction`` (when there are both kinds), else a real one;
+    within the kind in proportion to length, so every frame is equally likely."""
+    toy = [s for s in sequences if s.synthetic]
+    real = [s for s in sequences if not s.synthetic]
+    pool = toy if toy and (not real or rng.random() < toy_fraction) else real
+    lengths = np.array([len(s) for s in pool], np.float64)
+    return pool[int(rng.choice(len(pool), p=lengths / lengths.sum()))]
+
+
 def sample_batch(
     sequences: Sequence[TrainingSequence], model_config: GMMConfig, config: TrainConfig, step: int
 ) -> dict:
@@ -252,12 +267,7 @@ def sample_batch(
     clip's first frame) and ``history``: the ``feedback_steps - 1`` earlier frames in order, each a
     dict of current/queue/cues and ``valid [B]`` (False for frames before the sequence start)."""
     rng = np.random.default_rng([config.seed, step])
-    toy = [s for s in sequences if s.synthetic]
-    real = [s for s in sequences if not s.synthetic]
-    pool = toy if toy and (not real or rng.random() < config.toy_fraction) else real
-    # Sequences of the pool are drawn in proportion to their length: every frame is equally likely.
-    lengths = np.array([len(s) for s in pool], np.float64)
-    sequence = pool[int(rng.choice(len(pool), p=lengths / lengths.sum()))]
+    sequence = draw_sequence(sequences, config.toy_fraction, rng)
     steps = config.feedback_steps if model_config.mask_feedback else 1
     clips, times, strides = [], [], []
     for _ in range(config.batch_size):
@@ -359,6 +369,11 @@ def make_checkpoint(
     return checkpoint
 
 
+def cosine_decay(step: int, steps: int) -> float:
+    """Learning-rate factor at ``step``: cosine from 1 to 5 % over ``steps``, then 5 %."""
+    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(step, steps) / steps))
+
+
 def train_gmm(
     model_config: GMMConfig,
     train_config: TrainConfig,
@@ -379,9 +394,7 @@ def train_gmm(
     torch.manual_seed(train_config.seed)
     model = GMM(model_config)
     optimizer = torch.optim.AdamW(model.parameters(), lr=train_config.lr, weight_decay=train_config.weight_decay)
-    schedule = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(s, train_config.steps) / train_config.steps))
-    )
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: cosine_decay(s, train_config.steps))
     start, history = 0, []
     best = {"J": -1.0, "step": 0, "metrics": {}, "state_dict": model.state_dict()}
     if resume is not None:
