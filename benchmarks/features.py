@@ -1,15 +1,19 @@
 """Feature extraction speed per backbone, frame size and precision, against a large matmul.
 
-    .venv/bin/python benchmarks/features.py [--batch-size 8] [--repeats 5] [--threads 0]
+    .venv/bin/python benchmarks/features.py [--batch-size 8] [--repeats 5] [--threads 0] [--cases dinov2_vits14:224x294]
+        [--compile]
 
 Prints one markdown table row per (backbone, frame size, precision): ms and frames/s of
 ``extract_patch_features`` (resize included); the FLOPs it performs (convolutions and matrix
 products, counted by torch's FlopCounterMode, attention added) and the GFLOP/s this achieves; the
-rate of a 2048^3 matmul of the same precision measured just before the row (so both see the same
-CPU contention); and the time over the matmul-bound time of two FLOP counts: the network's (its
+rate of a 2048^3 matmul of the same precision, the faster of one measured just before and one
+just after the row (so both see the same CPU contention, and a slow moment cannot flatter the
+row); and the time over the matmul-bound time of two FLOP counts: the network's (its
 plain forward: for ALIKE the full-resolution descriptor map, for DINOv2 the same as executed) and
-the executed ones (ALIKE's pooled fast path skips what the patch grid throws away). Then the
-accuracy cost of both bfloat16 modes against fp32.
+the executed ones (ALIKE's pooled fast path skips what the patch grid throws away). With
+``--compile`` each precision gets a second row under ``torch.compile`` (``features.compile``;
+the compile time is printed, not counted). Then the accuracy cost of both bfloat16 modes against
+fp32.
 
 DINOv2 runs with its official weights when the torch hub cache has them and otherwise with random
 weights: the speed does not depend on the values, but its accuracy row then only describes
@@ -36,6 +40,7 @@ from ggd_flow.features.dinov2 import DINOV2_MODELS, DinoVisionTransformer  # noq
 from ggd_flow.features.extract import (  # noqa: E402
     PRECISIONS,
     Backbone,
+    compile_backbone,
     extract_patch_features,
     for_inference,
     frames_to_input,
@@ -144,6 +149,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions; the best is reported")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="wall time, or CPU time (sets one thread)")
+    parser.add_argument("--cases", nargs="*", default=None, metavar="BACKBONE:HxW",
+                        help="only these cases, e.g. dinov2_vits14:224x294 (default: all)")
+    parser.add_argument("--compile", action="store_true", help="also time each precision under torch.compile")
     args = parser.parse_args()
     if args.clock == "cpu":
         args.threads = 1  # the CPU time of several threads counts their spin-waits too
@@ -160,26 +168,39 @@ def main() -> None:
         "| matmul GFLOP/s | × bound (network) | × bound (executed) |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    accuracy, weights_note = [], {}
-    for name, size in CASES:
+    accuracy, weights_note, compile_notes = [], {}, []
+    cases = [(n, hw) for n, hw in CASES if args.cases is None or f"{n}:{hw[0]}x{hw[1]}" in args.cases]
+    for name, size in cases:
         frames = test_frames(size, args.batch_size)
         in_h, in_w = feature_input_size(size, PATCH)
         features = {}
         for precision in PRECISIONS:
             backbone, real = backbone_for_timing(name, precision)
             weights_note[name] = "official" if real else "random (timing only)"
-            rate = matmul_gflops(torch.float32 if precision == "fp32" else torch.bfloat16, args.repeats, args.clock)
-            extract = functools.partial(extract_patch_features, backbone, frames, PATCH)
-            seconds = best_seconds(extract, args.repeats, args.clock) / len(frames)
-            executed = count_flops(extract) / len(frames) / 1e9
-            network = network_flops(backbone, frames) / len(frames) / 1e9
-            ms = seconds * 1e3
-            print(
-                f"| {name} | {size[0]}x{size[1]} | {in_h}x{in_w} | {precision} | {ms:.1f} | {1 / seconds:.1f} | "
-                f"{network:.2f} | {executed:.2f} | {executed / seconds:.0f} | {rate:.0f} | "
-                f"{ms / (network / rate * 1e3):.1f} | {ms / (executed / rate * 1e3):.1f} |"
-            )
-            features[precision] = extract()
+            variants = [(precision, backbone)]
+            if args.compile:
+                variants.append((f"{precision} + compile", compile_backbone(backbone, len(frames))))
+            for label, timed in variants:
+                matmul_dtype = torch.float32 if precision == "fp32" else torch.bfloat16
+                extract = functools.partial(extract_patch_features, timed, frames, PATCH)
+                if timed.compiled_forward is not None:
+                    start = time.perf_counter()
+                    extract()
+                    compile_notes.append(f"{name} {size[0]}x{size[1]} {label}: compiled in {time.perf_counter() - start:.0f} s")
+                rate_before = matmul_gflops(matmul_dtype, args.repeats, args.clock)
+                seconds = best_seconds(extract, args.repeats, args.clock) / len(frames)
+                # The bound is the faster of the matmuls just before and just after: one sample can
+                # catch a slow moment of the shared CPU, which would flatter the row.
+                rate = max(rate_before, matmul_gflops(matmul_dtype, args.repeats, args.clock))
+                executed = count_flops(functools.partial(extract_patch_features, backbone, frames, PATCH)) / len(frames) / 1e9
+                network = network_flops(backbone, frames) / len(frames) / 1e9
+                ms = seconds * 1e3
+                print(
+                    f"| {name} | {size[0]}x{size[1]} | {in_h}x{in_w} | {label} | {ms:.1f} | {1 / seconds:.1f} | "
+                    f"{network:.2f} | {executed:.2f} | {executed / seconds:.0f} | {rate:.0f} | "
+                    f"{ms / (network / rate * 1e3):.2f} | {ms / (executed / rate * 1e3):.2f} |"
+                )
+            features[precision] = extract_patch_features(backbone, frames, PATCH)
         if size == (240, 320):
             for precision in PRECISIONS[1:]:
                 accuracy.append(accuracy_row(features["fp32"], features[precision], name, size, precision))
@@ -193,6 +214,8 @@ def main() -> None:
     print("| backbone | frame | precision | mean cosine | min cosine | max abs error | relative L2 error |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(accuracy))
+    if compile_notes:
+        print("\n" + "; ".join(compile_notes))
     print(f"\nweights: {weights_note}; frames: {'TUM fr2/desk' if SHARED_TUM.exists() else 'random noise'}")
     print(f"load average (1 min) before/after: {load_before:.2f} / {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
 

@@ -4,7 +4,7 @@ Writes ``03_features/{seq}.zarr``: one root array ``[N, H', W', C]`` float16, on
 on the patch grid of ``ggd_flow.features.grid`` (frames resized to multiples of
 ``features.patch_size``). Frames are streamed in batches of ``features.batch_size``. Attributes
 record the backbone, its weights' sha256, input and frame sizes, the grid, the normalisation and
-the precision (fp32 or a bfloat16 mode). See docs/features.md.
+the precision (fp32 or a bfloat16 mode) and whether torch.compile ran it. See docs/features.md.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ def run(ctx: StepContext) -> dict:
 
     from ggd_flow.engine.datasets import create_zarr_array
     from ggd_flow.errors import InputDataError
-    from ggd_flow.features.extract import FeatureConfig, extract_patch_features, load_backbone
+    from ggd_flow.features.extract import FeatureConfig, compile_backbone, extract_patch_features, load_backbone
     from ggd_flow.features.grid import feature_input_size, patch_grid_shape
 
     config = FeatureConfig.from_params(dict(ctx.param("features")))
@@ -33,6 +33,8 @@ def run(ctx: StepContext) -> dict:
         )
     count, height, width = frames.shape[:3]
     backbone = load_backbone(config.backbone, config.weights, config.device, precision=config.precision)
+    if config.compile:
+        backbone = compile_backbone(backbone, config.batch_size)
     grid = patch_grid_shape((height, width), config.patch_size)
     attrs = {
         "backbone": backbone.name,
@@ -45,6 +47,7 @@ def run(ctx: StepContext) -> dict:
         "normalisation": backbone.normalisation,
         "precision": config.precision,
         "device": config.device,
+        "compiled": config.compile,
     }
     out = create_zarr_array(ctx.output_path("features"), None, (count, *grid, backbone.feature_dim), "float16", attrs)
     starts = range(0, count, config.batch_size)

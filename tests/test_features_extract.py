@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +20,9 @@ from ggd_flow.features.alike import build_alike, patch_descriptors_reference
 from ggd_flow.features.dinov2 import DINOV2_MODELS, DinoVisionTransformer
 from ggd_flow.features.extract import (
     SHIPPED_WEIGHTS_DIR,
+    Backbone,
     FeatureConfig,
+    compile_backbone,
     extract_patch_features,
     frames_to_input,
     load_backbone,
@@ -48,7 +53,8 @@ def test_catalog_defaults_parse_and_are_the_offline_backbone():
     [({"backbone": "resnet50"}, "features.backbone"), ({"device": "tpu"}, "features.device"),
      ({"batch_size": 0}, "features.batch_size"), ({"colour": 1}, r"\['colour'\] in params.features"),
      ({"backbone": "dinov2_vits14", "patch_size": 16}, "features.patch_size"),
-     ({"precision": "fp16"}, "features.precision"), ({"autocast_bf16": True}, r"\['autocast_bf16'\] in params.features")],
+     ({"precision": "fp16"}, "features.precision"), ({"autocast_bf16": True}, r"\['autocast_bf16'\] in params.features"),
+     ({"compile": "yes"}, "features.compile")],
 )
 def test_bad_parameters_are_named(override, match):
     with pytest.raises(CatalogError, match=match):
@@ -154,6 +160,46 @@ def test_bf16_accuracy_on_real_frames(shared_dir, precision):
     assert same_place > elsewhere + 0.1
 
 
+def tiny_dinov2_backbone(precision: str) -> Backbone:
+    """A two-block DINOv2 with random weights: the real module tree, cheap to compile."""
+    from ggd_flow.features.dinov2 import DinoV2Config
+    from ggd_flow.features.extract import for_inference
+
+    torch.manual_seed(0)
+    module = DinoVisionTransformer(DinoV2Config(embed_dim=64, depth=2, num_heads=2, img_size=56))
+    for parameter in module.parameters():
+        torch.nn.init.normal_(parameter, std=0.1)
+    module = for_inference(module, precision, torch.device("cpu"))
+    return Backbone("dinov2_vits14", module, Path("<random>"), "", 64, torch.device("cpu"), precision)
+
+
+HAS_CXX = any(shutil.which(name) for name in (os.environ.get("CXX", "g++"), "g++", "c++", "clang++"))
+
+
+@pytest.mark.skipif(not HAS_CXX, reason="torch.compile (inductor) needs a C++ compiler")
+@pytest.mark.parametrize("make_backbone", [lambda: load_backbone("alike-n"), lambda: tiny_dinov2_backbone("bf16")],
+                         ids=["alike-n fp32", "dinov2 bf16"])
+def test_compiled_backbone_matches_eager_and_pads_short_batches(make_backbone):
+    eager = make_backbone()
+    compiled = compile_backbone(eager, batch_size=3)
+    frames = random_frames(3, 61, 90)
+    expected = extract_patch_features(eager, frames, 14)
+    tolerance = 1e-5 if eager.precision == "fp32" else 0.05 * np.abs(expected).max()  # bf16: rounding of fused ops
+    assert np.abs(extract_patch_features(compiled, frames, 14) - expected).max() <= tolerance
+    # The last, shorter batch of a sequence is padded to the compiled size, and only its own frames come back.
+    short = extract_patch_features(compiled, frames[:2], 14)
+    assert short.shape == (2, *expected.shape[1:]) and np.abs(short - expected[:2]).max() <= tolerance
+
+
+def test_failed_compile_names_the_option_to_turn_off():
+    def no_compiler(images, patch_size):
+        raise RuntimeError("InvalidCxxCompiler: No working C++ compiler found")
+
+    backbone = replace(load_backbone("alike-n"), compiled_forward=no_compiler, compiled_batch=2)
+    with pytest.raises(CatalogError, match="set features.compile=false"):
+        extract_patch_features(backbone, random_frames(1, 28, 28), 14)
+
+
 def make_context(tmp_path: Path, frames: np.ndarray, **feature_params) -> StepContext:
     catalog = load_catalog(data_dir=tmp_path / "data")
     create_zarr_array(catalog.dataset("frames", "toy_walker").filepath, None, frames.shape, "uint8", {"size": list(frames.shape[1:3])})[:] = frames
@@ -176,6 +222,7 @@ def test_stage_writes_float16_frame_chunks_with_attributes(tmp_path):
     assert attrs["backbone"] == "alike-n" and attrs["weights_sha256"] == sha256_of_file(SHIPPED_WEIGHTS_DIR / "alike-n.pth")
     assert attrs["input_size"] == [56, 70] and attrs["patch_grid"] == [4, 5] and attrs["frame_size"] == [56, 75]
     assert attrs["patch_size"] == 14 and attrs["precision"] == "fp32" and "L2" in attrs["normalisation"]["output"]
+    assert attrs["compiled"] is False
     expected = extract_patch_features(load_backbone("alike-n"), frames, 14)
     assert np.abs(out[:].astype(np.float32) - expected).max() < 2e-3  # float16 rounding of unit vectors
 
@@ -186,3 +233,16 @@ def test_stage_without_dinov2_weights_stops_with_instructions(tmp_path, monkeypa
     with pytest.raises(InputDataError, match="dinov2_vits14_pretrain.pth"):
         STAGE.run(ctx)
     assert not (tmp_path / "out" / "features.zarr").exists()
+
+
+@pytest.mark.skipif(not HAS_CXX, reason="torch.compile (inductor) needs a C++ compiler")
+def test_stage_with_compile_records_it_and_matches_eager(tmp_path):
+    import zarr
+
+    frames = random_frames(3, 56, 75)
+    ctx = make_context(tmp_path, frames, batch_size=2, compile=True)  # batches of 2 and 1 (padded)
+    STAGE.run(ctx)
+    out = zarr.open_array(str(tmp_path / "out" / "features.zarr"), mode="r")
+    assert out.attrs["compiled"] is True
+    expected = extract_patch_features(load_backbone("alike-n"), frames, 14)
+    assert np.abs(out[:].astype(np.float32) - expected).max() < 2e-3

@@ -183,8 +183,11 @@ def _upsample_and_pool(scale_map: torch.Tensor, stride: int, size_hw: tuple[int,
     """``avg_pool(crop(upsample(scale_map)))`` for a map at ``stride``, as one small matrix product
     per axis: ``[B, C, h, w]`` (channels-last) -> ``[B, H/p, W/p, C]``."""
     batch, channels, low_h, low_w = scale_map.shape
-    rows = _upsample_pool_matrix(low_h, stride, size_hw[0], patch_size).to(scale_map.dtype)  # [H/p, h]
-    cols = _upsample_pool_matrix(low_w, stride, size_hw[1], patch_size).to(scale_map.dtype)  # [W/p, w]
+    # Under torch.compile the matrices become graph constants, so the cache is bypassed (as dynamo
+    # would do anyway, with a warning).
+    matrix = _upsample_pool_matrix.__wrapped__ if torch.compiler.is_compiling() else _upsample_pool_matrix
+    rows = matrix(low_h, stride, size_hw[0], patch_size).to(scale_map.dtype)  # [H/p, h]
+    cols = matrix(low_w, stride, size_hw[1], patch_size).to(scale_map.dtype)  # [W/p, w]
     pixels = scale_map.permute(0, 2, 3, 1)  # [B, h, w, C], a view when the map is channels-last
     along_rows = torch.matmul(rows, pixels.reshape(batch, low_h, low_w * channels))  # [B, H/p, w * C]
     pooled = torch.matmul(cols, along_rows.reshape(batch * rows.shape[0], low_w, channels))  # [B * H/p, W/p, C]

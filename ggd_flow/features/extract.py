@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -64,6 +65,12 @@ class FeatureConfig:
     fastest, no per-call weight casts). bfloat16 pays off on CPUs with AMX or AVX512-BF16."""
     device: str = "cpu"
     """``cpu`` or ``cuda`` (an error when CUDA is not available)."""
+    compile: bool = False
+    """Run the network through ``torch.compile`` (inductor, weights frozen), which fuses the
+    memory-bound norms, activations and residual adds into the matrix products: 1.2x faster
+    for ViT-S/14 in bf16 on this project's CPU. Needs a C++ compiler and a one-off compile of
+    10-40 s per process; batches are padded to ``batch_size`` so it compiles once. Features
+    differ from the eager ones at rounding level, so changing it re-runs the stage."""
 
     @classmethod
     def from_params(cls, params: dict) -> "FeatureConfig":
@@ -72,6 +79,8 @@ class FeatureConfig:
             raise CatalogError(f"features.backbone is '{config.backbone}'; choose one of {list(BACKBONE_NAMES)}")
         if config.precision not in PRECISIONS:
             raise CatalogError(f"features.precision is '{config.precision}'; choose one of {list(PRECISIONS)}")
+        if not isinstance(config.compile, bool):
+            raise CatalogError(f"features.compile must be true or false, got {config.compile!r}")
         if config.device not in ("cpu", "cuda"):
             raise CatalogError(f"features.device is '{config.device}'; use cpu or cuda")
         for name in ("patch_size", "batch_size"):
@@ -97,6 +106,10 @@ class Backbone:
     device: torch.device
     precision: str = "fp32"
     """One of :data:`PRECISIONS`; with ``bf16`` the module's weights are already bfloat16."""
+    compiled_forward: Callable | None = None
+    """:meth:`network_forward` under ``torch.compile`` (see :func:`compile_backbone`), else None."""
+    compiled_batch: int = 0
+    """The batch size the compiled graph is specialised to; smaller batches are padded to it."""
 
     @property
     def is_dinov2(self) -> bool:
@@ -118,9 +131,42 @@ class Backbone:
             images = (images - mean) / std
         if self.precision == "bf16":
             images = images.to(torch.bfloat16)  # after the normalisation, which float32 keeps exact
+        if self.compiled_forward is None:
+            return self.network_forward(images, patch_size)
+        count = len(images)
+        assert count <= self.compiled_batch, f"batch of {count} frames, compiled for {self.compiled_batch}"
+        padding = images[-1:].expand(self.compiled_batch - count, *images.shape[1:])
+        import torch._inductor.config as inductor_config  # not loaded by `import torch`
+
+        try:
+            # Freezing (weights as constants, prepacked for oneDNN) is most of the gain; the config
+            # is read when the graph compiles, on the first call.
+            with inductor_config.patch(freezing=True):
+                # One memory layout for every batch: a stride change would recompile.
+                batch = torch.cat([images, padding]).contiguous()
+                features = self.compiled_forward(batch, patch_size)
+        except Exception as error:  # inductor raises many types (no compiler, failed build)
+            raise CatalogError(
+                f"features.compile: torch.compile of {self.name} failed ({type(error).__name__}: {error}); it needs "
+                "a working C++ compiler (g++ or clang on PATH, or $CXX); set features.compile=false to run eagerly"
+            ) from error
+        return features[:count]
+
+    def network_forward(self, images: torch.Tensor, patch_size: int) -> torch.Tensor:
+        """The network alone: ``images [B, 3, H, W]`` as prepared by :meth:`patch_features` -> ``[B, C, H/p, W/p]``."""
         if self.is_dinov2:
             return self.module(images)
         return self.module.patch_descriptors(images, patch_size)
+
+
+def compile_backbone(backbone: Backbone, batch_size: int) -> Backbone:
+    """``backbone`` with its network under ``torch.compile`` for batches of up to ``batch_size``
+    frames (static shapes: each new input size compiles once more)."""
+    # Every backbone and input size is one more entry in the cache of the same function; past
+    # dynamo's default limit (8) it would silently run eagerly in a worker that has seen many.
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+    return replace(backbone, compiled_forward=torch.compile(backbone.network_forward, dynamic=False),
+                   compiled_batch=batch_size)
 
 
 def resolve_weights(backbone: str, weights: str | Path | None, hub_dir: Path | None = None) -> Path:
