@@ -55,6 +55,8 @@ VARIANTS: dict[str, dict] = {
 
 REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
     "refiner (default)": ({}, {}),
+    "refiner (default), seed 1": ({}, {"seed": 1}),
+    "refiner, 70 % toy crops": ({}, {"toy_fraction": 0.7}),
     "refiner without RGB": ({"use_rgb": False}, {}),
     "refiner without residual": ({"use_residual": False}, {}),
     "refiner width 32": ({"width": 32}, {}),
