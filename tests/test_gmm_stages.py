@@ -149,3 +149,17 @@ def test_shipped_model_on_real_davis_frames(shared_dir):
     scores = [jaccard(m, g) for m, g in zip(masks[1:], gts[1:])]
     assert all(m.any() for m in masks[1:])
     assert np.mean(scores) > 0.35, scores
+
+
+def test_residual_of_the_wrong_size_is_refused_before_writing(trained, tmp_path):
+    """The refiner needs the flow residual at frame size: a mismatch names it and writes nothing."""
+    data_dir = tmp_path / "data"
+    shutil.copytree(trained, data_dir)
+    flow = zarr.open_group(str(data_dir / "03_flow" / "toy_walker_ci.zarr"), mode="r+")
+    count, height, width, _ = flow["residual"].shape
+    flow.create_array("residual", shape=(count, height // 2, width, 2), dtype="float16", overwrite=True)
+    before = zarr.open_group(str(data_dir / "04_masks" / "toy_walker_ci.zarr"), mode="r")["prob"][:]
+    with pytest.raises(StepFailed, match=r"flow residual \(\d+, \d+, \d+, 2\)"):
+        run(pipeline(data_dir, TRAIN + ["masks.model=trained"]), only="masks", seqs=["toy_walker_ci"], force=True)
+    after = zarr.open_group(str(data_dir / "04_masks" / "toy_walker_ci.zarr"), mode="r")["prob"][:]
+    assert np.array_equal(before, after)  # the previous artifact is untouched
