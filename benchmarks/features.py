@@ -177,11 +177,14 @@ def main() -> None:
         for precision in PRECISIONS:
             backbone, real = backbone_for_timing(name, precision)
             weights_note[name] = "official" if real else "random (timing only)"
+            plain = functools.partial(extract_patch_features, backbone, frames, PATCH)
+            executed = count_flops(plain) / len(frames) / 1e9  # compile changes the kernels, not the arithmetic
+            network = network_flops(backbone, frames) / len(frames) / 1e9
+            matmul_dtype = torch.float32 if precision == "fp32" else torch.bfloat16
             variants = [(precision, backbone)]
             if args.compile:
                 variants.append((f"{precision} + compile", compile_backbone(backbone, len(frames))))
             for label, timed in variants:
-                matmul_dtype = torch.float32 if precision == "fp32" else torch.bfloat16
                 extract = functools.partial(extract_patch_features, timed, frames, PATCH)
                 if timed.compiled_forward is not None:
                     start = time.perf_counter()
@@ -192,15 +195,13 @@ def main() -> None:
                 # The bound is the faster of the matmuls just before and just after: one sample can
                 # catch a slow moment of the shared CPU, which would flatter the row.
                 rate = max(rate_before, matmul_gflops(matmul_dtype, args.repeats, args.clock))
-                executed = count_flops(functools.partial(extract_patch_features, backbone, frames, PATCH)) / len(frames) / 1e9
-                network = network_flops(backbone, frames) / len(frames) / 1e9
                 ms = seconds * 1e3
                 print(
                     f"| {name} | {size[0]}x{size[1]} | {in_h}x{in_w} | {label} | {ms:.1f} | {1 / seconds:.1f} | "
                     f"{network:.2f} | {executed:.2f} | {executed / seconds:.0f} | {rate:.0f} | "
                     f"{ms / (network / rate * 1e3):.2f} | {ms / (executed / rate * 1e3):.2f} |"
                 )
-            features[precision] = extract_patch_features(backbone, frames, PATCH)
+            features[precision] = plain()
         if size == (240, 320):
             for precision in PRECISIONS[1:]:
                 accuracy.append(accuracy_row(features["fp32"], features[precision], name, size, precision))

@@ -2,7 +2,8 @@
 
 ``predict_sequence`` streams a sequence frame by frame through ``GMMStream``, so the mask of
 frame t depends on frames <= t only, then upsamples bilinearly to the frame size, refines the
-logits at pixel level when the checkpoint has a refiner (``refine``), applies the sigmoid and binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``).
+logits at pixel level when the checkpoint has a refiner (``refine``), applies the sigmoid and
+binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``).
 """
 
 from __future__ import annotations
@@ -70,12 +71,6 @@ class FramePrediction(NamedTuple):
     mask: np.ndarray
 
 
-def upsample_probability(logits: torch.Tensor, frame_hw: tuple[int, int]) -> np.ndarray:
-    """Patch logits ``[H', W']`` -> probability ``[H, W] float32``: bilinear upsampling, then sigmoid."""
-    assert logits.ndim == 2, logits.shape
-    return torch.sigmoid(upsample_logits(logits[None].float(), tuple(frame_hw))[0]).numpy()
-
-
 def load_refiner(checkpoint: dict, source: str) -> MaskRefiner | None:
     """The pixel refiner stored with the GMM in ``checkpoint``, in eval mode; None if it has none."""
     entry = checkpoint.get("refiner")
@@ -126,13 +121,9 @@ def predict_training_sequence(
 ) -> Iterator[FramePrediction]:
     """:func:`predict_sequence` over a :class:`TrainingSequence` (its cue only if the model uses one,
     its frames and residual only with a refiner), at the size of its ground-truth masks."""
-
-    def per_frame(array):  # read lazily, frame by frame
-        return None if array is None else (array[i] for i in range(len(sequence)))
-
-    cues = per_frame(sequence.cue) if model.config.cue_channels else None
-    return predict_sequence(model, per_frame(sequence.features), cues, tuple(sequence.masks.shape[1:]),
-                            dilation_radius, refiner, per_frame(sequence.frames), per_frame(sequence.residual))
+    cues = sequence.per_frame("cue") if model.config.cue_channels else None
+    return predict_sequence(model, sequence.per_frame("features"), cues, tuple(sequence.masks.shape[1:]),
+                            dilation_radius, refiner, sequence.per_frame("frames"), sequence.per_frame("residual"))
 
 
 def evaluate_gmm(

@@ -183,10 +183,9 @@ class RefinerTrainConfig:
 
 def sequence_logits(gmm: GMM, sequence: TrainingSequence) -> np.ndarray:  # [N, H', W'] float32
     """The frozen GMM's causal patch logits for every frame of ``sequence`` (as inference makes them)."""
-    features = (sequence.features[i] for i in range(len(sequence)))
-    cues = (sequence.cue[i] for i in range(len(sequence))) if gmm.config.cue_channels else None
+    cues = sequence.per_frame("cue") if gmm.config.cue_channels else None
     with torch.no_grad():
-        return np.stack([logits.numpy() for logits in stream_logits(gmm, features, cues)])
+        return np.stack([logits.numpy() for logits in stream_logits(gmm, sequence.per_frame("features"), cues)])
 
 
 def sample_crops(

@@ -11,7 +11,7 @@ import copy
 import math
 import time
 from dataclasses import asdict, dataclass, field, fields
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -133,6 +133,11 @@ class TrainingSequence:
 
     def __len__(self) -> int:
         return int(self.features.shape[0])
+
+    def per_frame(self, name: str) -> Iterator | None:
+        """The array field ``name`` frame by frame (read lazily, in order), or None if it is absent."""
+        array = getattr(self, name)
+        return None if array is None else (array[i] for i in range(len(self)))
 
 
 # -- losses -------------------------------------------------------------------------------------
