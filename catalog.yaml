@@ -105,6 +105,7 @@ params:
       dilations: [1, 2, 4, 8]  # one residual 3x3 conv per entry (receptive field 33 px)
       use_rgb: true          # image edges as input
       use_residual: true     # the flow stage's dense ego-motion residual as input
+      use_previous: false    # memory input: its own probability of frame t-1 moved by the flow (measured no better)
     refiner_training:        # its optimisation, the GMM frozen (ggd_flow.motion.refine.RefinerTrainConfig)
       steps: 4000            # maximum optimiser steps
       batch_size: 8          # crops per step
@@ -115,6 +116,7 @@ params:
       logit_noise: 0.0       # Gaussian noise on the GMM's patch logits of a crop (its training-set outputs are too good)
       logit_scale: 0.0       # patch logits of a crop scaled by exp(u), u uniform in +-logit_scale
       toy_fraction: ${gmm.toy_fraction}  # fraction of crops from toy sequences
+      unroll: 4              # memory input: consecutive frames per crop, each fed the refiner's own previous output
       seed: ${gmm.seed}      # seed of initialisation and crops
   masks:
     model: shipped           # shipped (ggd_flow/motion/weights/gmm_<backbone>.pt) | trained (data/models/gmm/<backbone>.pt, runs gmm_train)

@@ -61,6 +61,7 @@ REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
     "refiner without residual": ({"use_residual": False}, {}),
     "refiner width 32": ({"width": 32}, {}),
     "refiner, noisy GMM logits": ({}, {"logit_noise": 1.0, "logit_scale": 0.5}),
+    "refiner with memory": ({"use_previous": True}, {}),
 }
 """Refiner variant name -> overrides of the catalog's ``gmm.refiner:`` and ``gmm.refiner_training:`` blocks."""
 
@@ -81,6 +82,7 @@ def load_sequence(catalog, seq: str, use_cue: bool) -> TrainingSequence:
         synthetic=catalog.sequences[seq].get("source") == "toy",
         frames=np.asarray(open_("frames")[:]),
         residual=np.asarray(flow["residual"][:]),
+        flow=np.asarray(flow["flow"][:]),
     )
 
 

@@ -51,9 +51,9 @@ FRAME_HW = (GRID[0] * PATCH, GRID[1] * PATCH)
 
 
 def full_path(model: GMM, features: torch.Tensor, cues: torch.Tensor, refiner: MaskRefiner | None = None,
-              frames: np.ndarray | None = None, residuals: np.ndarray | None = None) -> None:
+              frames: np.ndarray | None = None, residuals: np.ndarray | None = None, flows: np.ndarray | None = None) -> None:
     for _ in predict_sequence(model, features.numpy(), None if cues is None else cues.numpy(), FRAME_HW,
-                              dilation_radius=2, refiner=refiner, frames=frames, residuals=residuals):
+                              dilation_radius=2, refiner=refiner, frames=frames, residuals=residuals, flows=flows):
         pass
 
 
@@ -78,9 +78,10 @@ def main() -> None:
     rng = np.random.default_rng(0)
     frames = rng.integers(0, 256, (args.frames, *FRAME_HW, 3), dtype=np.uint8)
     residuals = rng.normal(0, 1, (args.frames, *FRAME_HW, 2)).astype(np.float16)
+    flows = rng.normal(0, 2, (args.frames, *FRAME_HW, 2)).astype(np.float16)
 
     def refined_path(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
-        full_path(model, features, cues, refiner, frames, residuals)
+        full_path(model, features, cues, refiner, frames, residuals, flows)
 
     paths = (("model, cached stream", cached), ("model, uncached reference", uncached),
              ("stage path (cached + upsample + Otsu + dilation)", full_path),

@@ -43,7 +43,7 @@ def training_inputs(ctx: StepContext) -> list[InputRef]:
 
 def load_sequence(ctx: StepContext, seq: str, use_cue: bool, pixels: bool = False):
     """One sequence's arrays, read into memory (features float16 as stored: a few MB per sequence;
-    with ``pixels`` also the RGB frames and the dense residual the refiner trains on, ~10 MB more)."""
+    with ``pixels`` also the RGB frames, the dense residual and the flow the refiner trains on, ~60 MB more)."""
     import numpy as np
 
     from ggd_flow.errors import InputDataError
@@ -54,10 +54,11 @@ def load_sequence(ctx: StepContext, seq: str, use_cue: bool, pixels: bool = Fals
     flow = ctx.load("flow", seq)
     frames = ctx.load("frames", seq) if pixels else None
     if (features.shape[0] != masks.shape[0] or flow["cue"].shape[:3] != features.shape[:3]
-            or (pixels and (frames.shape[:3] != masks.shape or flow["residual"].shape[:3] != masks.shape))):
+            or (pixels and (frames.shape[:3] != masks.shape or flow["residual"].shape[:3] != masks.shape
+                            or flow["flow"].shape[:3] != masks.shape))):
         raise InputDataError(
             f"sequence '{seq}': features {features.shape}, gt_masks {masks.shape}, flow cue {flow['cue'].shape}"
-            + (f", frames {frames.shape} and flow residual {flow['residual'].shape}" if pixels else "")
+            + (f", frames {frames.shape}, flow residual {flow['residual'].shape} and flow {flow['flow'].shape}" if pixels else "")
             + " disagree on frames, size or patch grid; re-run ingest, features and flow for it"
         )
     return TrainingSequence(
@@ -68,6 +69,7 @@ def load_sequence(ctx: StepContext, seq: str, use_cue: bool, pixels: bool = Fals
         synthetic=ctx.catalog.sequences[seq].get("source") == "toy",
         frames=np.asarray(frames[:]) if pixels else None,
         residual=np.asarray(flow["residual"][:]) if pixels else None,
+        flow=np.asarray(flow["flow"][:]) if pixels else None,
     )
 
 

@@ -2,7 +2,8 @@
 
 Each sequence streams in frame order through the model's FIFO queue, so frame t's mask depends
 on frames <= t only. Writes ``04_masks/{seq}.zarr``: ``prob`` ``[N, H, W]`` float16 (bilinear
-upsampling of the patch logits, the model's pixel refiner if it has one, sigmoid) and ``mask``
+upsampling of the patch logits, the model's pixel refiner if it has one (with its memory input:
+its own output of frame t-1 moved by the flow of frame t), sigmoid) and ``mask``
 ``[N, H, W]`` bool (Otsu per frame, empty when nothing moves, disk dilation of radius
 ``masks.dilation_radius``), at the size and in the order of ``frames.zarr``.
 
@@ -79,11 +80,12 @@ def run(ctx: StepContext) -> dict:
     model = load_gmm(checkpoint, str(source))
     refiner = load_refiner(checkpoint, str(source))
     residuals = flow["residual"]  # [N, H, W, 2] float16 pixels, lazy; read only with a refiner
+    flows = flow["flow"]  # [N, H, W, 2] float16 pixels t-1 -> t, lazy; read only by a refiner with memory
     if (features.shape[0] != count or cues.shape[:3] != features.shape[:3]
-            or (refiner is not None and residuals.shape[:3] != frames.shape[:3])):
+            or (refiner is not None and (residuals.shape[:3] != frames.shape[:3] or flows.shape[:3] != frames.shape[:3]))):
         raise InputDataError(
             f"{ctx.input_path('features')} {features.shape} / flow cue {cues.shape} / flow residual {residuals.shape} "
-            f"do not match {ctx.input_path('frames')} {frames.shape}; re-run the features and flow stages"
+            f"/ flow {flows.shape} do not match {ctx.input_path('frames')} {frames.shape}; re-run the features and flow stages"
         )
     radius = int(ctx.param("masks.dilation_radius"))
     model_sha256 = hashlib.sha256(Path(source).read_bytes()).hexdigest()
@@ -96,8 +98,11 @@ def run(ctx: StepContext) -> dict:
     moving_frames = 0
     pixel_streams = {}
     if refiner is not None:
-        pixel_streams = {"frames": (np.asarray(frames[i]) for i in range(count)),
-                         "residuals": (np.asarray(residuals[i]) for i in range(count))}
+        def frame_by_frame(array):  # a function, so each generator binds its own array
+            return (np.asarray(array[i]) for i in range(count))
+
+        pixel_streams = {"frames": frame_by_frame(frames), "residuals": frame_by_frame(residuals),
+                         "flows": frame_by_frame(flows)}
     predictions = predict_sequence(model, feature_stream, cue_stream, (height, width), radius, refiner, **pixel_streams)
     for index, prediction in enumerate(ctx.progress(predictions, total=count)):
         prob_out[index] = prediction.prob.astype(np.float16)
@@ -113,6 +118,7 @@ def run(ctx: StepContext) -> dict:
             "motion_cue": use_cue,
             "mask_feedback": model.config.mask_feedback,
             "pixel_refiner": refiner is not None,
+            "refiner_memory": refiner is not None and refiner.config.use_previous,
             "threshold_rule": "Otsu per frame on prob (256 bins); empty when max(prob) < 0.5 or the Otsu class "
                               "means differ by < 0.2 (ggd_flow.motion.postprocess.binarize)",
             "dilation_radius": radius,

@@ -163,3 +163,38 @@ def test_residual_of_the_wrong_size_is_refused_before_writing(trained, tmp_path)
         run(pipeline(data_dir, TRAIN + ["masks.model=trained"]), only="masks", seqs=["toy_walker_ci"], force=True)
     after = zarr.open_group(str(data_dir / "04_masks" / "toy_walker_ci.zarr"), mode="r")["prob"][:]
     assert np.array_equal(before, after)  # the previous artifact is untouched
+
+
+def test_refiner_with_memory_trains_and_the_stage_streams_it_the_flow(trained, tmp_path):
+    """gmm.refiner.use_previous: the stage feeds the refiner frames, residual and flow frame by frame,
+    exactly as the library's predict_sequence does on the same arrays."""
+    from ggd_flow.motion.infer import load_gmm, load_refiner, predict_sequence
+
+    data_dir = tmp_path / "data"
+    shutil.copytree(trained, data_dir)
+    overrides = TRAIN + ["masks.model=trained", "gmm.refiner.use_previous=true", "gmm.refiner_training.unroll=2"]
+    p = pipeline(data_dir, overrides)
+    assert run(p, stage="masks", seqs=["toy_walker_ci"]) == [("gmm_train", None), ("masks", "toy_walker_ci")]
+    model_file = data_dir / "models" / "gmm" / "alike-n.pt"
+    checkpoint = torch.load(model_file, weights_only=True)
+    assert checkpoint["refiner"]["config"]["use_previous"] is True and checkpoint["refiner"]["train_config"]["unroll"] == 2
+    # 8 steps on a tiny sequence keep the zero-initialised last layer near zero: randomise it, so that
+    # every input stream changes the output, and run the stage again on that model.
+    torch.manual_seed(0)
+    checkpoint["refiner"]["state_dict"]["out.weight"] = torch.randn_like(checkpoint["refiner"]["state_dict"]["out.weight"])
+    torch.save(checkpoint, model_file)
+    run(p, only="masks", seqs=["toy_walker_ci"], force=True)
+    masks = zarr.open_group(str(data_dir / "04_masks" / "toy_walker_ci.zarr"), mode="r")
+    assert masks.attrs["refiner_memory"] is True
+    flow = zarr.open_group(str(data_dir / "03_flow" / "toy_walker_ci.zarr"), mode="r")
+    frames = zarr.open(str(data_dir / "02_frames" / "toy_walker_ci" / "frames.zarr"), mode="r")[:]
+    features = zarr.open(str(data_dir / "03_features" / "toy_walker_ci.zarr"), mode="r")[:].astype(np.float32)
+    model, refiner = load_gmm(checkpoint, "test"), load_refiner(checkpoint, "test")
+
+    def library(flows: np.ndarray) -> np.ndarray:
+        return np.stack([p.prob for p in predict_sequence(model, features, flow["cue"][:], frames.shape[1:3], 2,
+                                                          refiner, frames, flow["residual"][:], flows)])
+
+    expected = library(flow["flow"][:])
+    assert np.allclose(masks["prob"][:].astype(np.float32), expected, atol=1e-3)  # float16 storage
+    assert np.abs(library(np.zeros_like(flow["flow"][:])) - expected).max() > 1e-2  # the flow stream matters

@@ -1,4 +1,5 @@
-"""Pixel refiner: identity at start, input checks, gradcheck, crops, training, causal inference, loading."""
+"""Pixel refiner: identity at start, input checks, gradcheck, warping, crops, unrolled training,
+causal inference with its memory input, loading."""
 
 from __future__ import annotations
 
@@ -20,8 +21,12 @@ from ggd_flow.motion.refine import (
     sample_crops,
     sequence_logits,
     train_refiner,
+    unrolled_logits,
+    warp_previous,
 )
 from ggd_flow.motion.train import TrainConfig, TrainingSequence
+
+MEMORY = RefinerConfig(use_previous=True)  # the default refiner plus its memory input
 
 TINY_GMM = GMMConfig(feature_dim=4, cue_channels=2, queue_length=2, model_dim=8, heads=2, ffn_hidden=8, dropout=0.0)
 
@@ -42,29 +47,39 @@ def pixel_sequence(name: str, frames: int, seed: int, grid=(4, 6), cell=8) -> Tr
     residual[masks] = 3.0
     features = rng.normal(size=(frames, *grid, 4)).astype(np.float32)
     cue = np.zeros((frames, *grid, 2), np.float32)
-    return TrainingSequence(name, features, masks, cue, frames=rgb, residual=residual)
+    flow = rng.normal(0, 0.5, (frames, h, w, 2)).astype(np.float16)
+    return TrainingSequence(name, features, masks, cue, frames=rgb, residual=residual, flow=flow)
+
+
+def refiner_inputs(batch: int, hw=(20, 30)) -> tuple[torch.Tensor, ...]:
+    """Random logits, residual, RGB and memory inputs of a refiner with memory."""
+    return (torch.randn(batch, 1, *hw), torch.randn(batch, 2, *hw), torch.rand(batch, 3, *hw), torch.rand(batch, 1, *hw))
 
 
 def test_untrained_refiner_is_the_identity():
-    refiner = MaskRefiner(RefinerConfig())
-    logits = torch.randn(2, 1, 20, 30)
-    out = refiner(logits, torch.randn(2, 2, 20, 30), torch.rand(2, 3, 20, 30))
+    refiner = MaskRefiner(MEMORY)
+    inputs = refiner_inputs(2)
+    out = refiner(*inputs)
     assert out.shape == (2, 1, 20, 30) and out.dtype == torch.float32
-    assert torch.equal(out, logits)
+    assert torch.equal(out, inputs[0])
 
 
 def test_wrong_inputs_are_refused_by_name():
-    refiner = MaskRefiner(RefinerConfig())
-    logits = torch.zeros(1, 1, 8, 8)
+    refiner = MaskRefiner(MEMORY)
+    logits, memory = torch.zeros(1, 1, 8, 8), torch.zeros(1, 1, 8, 8)
     with pytest.raises(ValueError, match="needs residual"):
-        refiner(logits, None, torch.zeros(1, 3, 8, 8))
+        refiner(logits, None, torch.zeros(1, 3, 8, 8), memory)
     with pytest.raises(ValueError, match=r"rgb must be \[1, 3, 8, 8\]"):
-        refiner(logits, torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 8, 9))
-    no_rgb = MaskRefiner(RefinerConfig(use_rgb=False))
+        refiner(logits, torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 8, 9), memory)
+    with pytest.raises(ValueError, match="needs previous"):
+        refiner(logits, torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 8, 8))
+    no_rgb = MaskRefiner(RefinerConfig(use_rgb=False, use_previous=False))
     with pytest.raises(ValueError, match="takes no rgb"):
         no_rgb(logits, torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 8, 8))
+    with pytest.raises(ValueError, match="takes no previous"):
+        no_rgb(logits, torch.zeros(1, 2, 8, 8), None, memory)
     with pytest.raises(AssertionError, match=r"logits must be \[B, 1, H, W\]"):
-        refiner(torch.zeros(1, 8, 8), torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 8, 8))
+        refiner(torch.zeros(1, 8, 8), torch.zeros(1, 2, 8, 8), torch.zeros(1, 3, 8, 8), memory)
     with pytest.raises(ValueError, match="dilations"):
         RefinerConfig(dilations=())
     with pytest.raises(ValueError, match="unknown key"):
@@ -77,56 +92,128 @@ def test_wrong_inputs_are_refused_by_name():
 
 def test_gradcheck_through_every_input():
     torch.manual_seed(0)
-    refiner = MaskRefiner(RefinerConfig(width=2, dilations=(1, 2))).double()
+    refiner = MaskRefiner(RefinerConfig(width=2, dilations=(1, 2), use_previous=True)).double()
     torch.nn.init.normal_(refiner.out.weight)  # away from the zero start, so every path carries gradient
     logits = torch.randn(1, 1, 6, 7, dtype=torch.float64, requires_grad=True)
     residual = (torch.randn(1, 2, 6, 7, dtype=torch.float64) + 0.5).requires_grad_()  # away from sign()'s kink
     rgb = torch.rand(1, 3, 6, 7, dtype=torch.float64, requires_grad=True)
-    assert torch.autograd.gradcheck(refiner, (logits, residual, rgb))
+    previous = torch.rand(1, 1, 6, 7, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(refiner, (logits, residual, rgb, previous))
+
+
+def test_warp_moves_the_previous_map_with_the_flow():
+    previous = torch.zeros(1, 1, 12, 16)
+    previous[0, 0, 4:7, 5:9] = 1.0
+    assert torch.equal(warp_previous(previous, torch.zeros(1, 2, 12, 16)), previous)
+    shift = torch.zeros(1, 2, 12, 16)
+    shift[:, 0], shift[:, 1] = 3.0, -2.0  # content moves 3 px right and 2 px up from t-1 to t
+    moved = warp_previous(previous, shift)
+    expected = torch.zeros_like(previous)
+    expected[0, 0, 2:5, 8:12] = 1.0
+    assert torch.allclose(moved, expected, atol=1e-6)
+    half = warp_previous(previous, shift * 0.5)  # sub-pixel: bilinear, mass kept inside the frame
+    assert half.sum().item() == pytest.approx(previous.sum().item(), rel=1e-5)
+    border = warp_previous(torch.arange(16.0).expand(1, 1, 12, 16).contiguous(), torch.full((1, 2, 12, 16), -5.0))
+    assert torch.allclose(border[0, 0, :, -1], torch.full((12,), 15.0))  # beyond the edge: the border value
+    batch = warp_previous(previous.expand(2, 1, 12, 16), torch.cat([torch.zeros_like(shift), shift]))
+    assert torch.equal(batch[0], previous[0]) and torch.allclose(batch[1], expected[0], atol=1e-6)
+    with pytest.raises(AssertionError, match=r"flow must be \[B, 2, H, W\]"):
+        warp_previous(previous, torch.zeros(1, 2, 12, 15))
+    with pytest.raises(AssertionError, match=r"previous must be \[B, 1, H, W\]"):
+        warp_previous(previous[0], shift)
 
 
 def test_pixel_inputs_units_and_layout():
     frames = np.full((2, 10, 12, 3), 255, np.uint8)
     residual = np.ones((2, 10, 12, 2), np.float16)
-    residual_t, rgb_t = pixel_inputs(RefinerConfig(), frames, residual)
-    assert residual_t.shape == (2, 2, 10, 12) and rgb_t.shape == (2, 3, 10, 12)
+    flow = np.full((2, 10, 12, 2), 2.5, np.float16)
+    residual_t, rgb_t, flow_t = pixel_inputs(MEMORY, frames, residual, flow)
+    assert residual_t.shape == (2, 2, 10, 12) and rgb_t.shape == (2, 3, 10, 12) and flow_t.shape == (2, 2, 10, 12)
     assert torch.allclose(residual_t, torch.full_like(residual_t, 1.0 / cue_scale((10, 12))))
-    assert torch.equal(rgb_t, torch.ones_like(rgb_t))
-    assert pixel_inputs(RefinerConfig(use_rgb=False), None, residual)[1] is None
+    assert torch.equal(rgb_t, torch.ones_like(rgb_t)) and torch.equal(flow_t, torch.full_like(flow_t, 2.5))
+    assert flow_t.dtype == residual_t.dtype == rgb_t.dtype == torch.float32
+    assert pixel_inputs(RefinerConfig(use_rgb=False, use_previous=False), None, residual).rgb is None
     with pytest.raises(ValueError, match="RGB frames"):
-        pixel_inputs(RefinerConfig(), None, residual)
+        pixel_inputs(MEMORY, None, residual, flow)
+    with pytest.raises(ValueError, match="dense flow"):
+        pixel_inputs(MEMORY, frames, residual)
 
 
-def test_crops_are_deterministic_and_flips_negate_the_residual_x():
+def test_crops_are_deterministic_and_flips_negate_the_residual_and_flow_x():
     sequence = pixel_sequence("a", 6, 0)
     logits = {"a": np.random.default_rng(0).normal(size=(6, 4, 6)).astype(np.float32)}
-    plain = RefinerTrainConfig(batch_size=3, crop=16, flip_prob=0.0)
+    plain = RefinerTrainConfig(batch_size=3, crop=16, flip_prob=0.0, unroll=3)
     flipped = dataclasses.replace(plain, flip_prob=1.0)
-    a = sample_crops([sequence], logits, RefinerConfig(), plain, step=5)
-    b = sample_crops([sequence], logits, RefinerConfig(), plain, step=5)
-    c = sample_crops([sequence], logits, RefinerConfig(), flipped, step=5)
-    assert a["logits"].shape == (3, 1, 16, 16) and a["target"].shape == (3, 16, 16) and a["rgb"].shape == (3, 3, 16, 16)
-    for key in ("logits", "residual", "rgb", "target"):
+    a = sample_crops([sequence], logits, MEMORY, plain, step=5)
+    b = sample_crops([sequence], logits, MEMORY, plain, step=5)
+    c = sample_crops([sequence], logits, MEMORY, flipped, step=5)
+    assert a["logits"].shape == (3, 3, 1, 16, 16) and a["target"].shape == (3, 16, 16)
+    assert a["rgb"].shape == (3, 3, 3, 16, 16) and a["flow"].shape == a["residual"].shape == (3, 3, 2, 16, 16)
+    assert a["initial"].shape == (3, 1, 16, 16) and a["first"].shape == (3, 3) and a["first"].dtype == torch.bool
+    for key in ("logits", "residual", "rgb", "flow", "first", "initial", "target"):
         assert torch.equal(a[key], b[key]), key
     # The flip draw comes after the crop draws of each sample, so the windows are the same.
-    assert torch.equal(c["target"], a["target"].flip(-1))
-    assert torch.equal(c["residual"][:, 0], -a["residual"][:, 0].flip(-1))
-    assert torch.equal(c["residual"][:, 1], a["residual"][:, 1].flip(-1))
-    # Logit noise and scaling change only the GMM logits, the same way at the same step.
+    assert torch.equal(c["target"], a["target"].flip(-1)) and torch.equal(c["initial"], a["initial"].flip(-1))
+    for key in ("residual", "flow"):
+        assert torch.equal(c[key][:, :, 0], -a[key][:, :, 0].flip(-1)), key
+        assert torch.equal(c[key][:, :, 1], a[key][:, :, 1].flip(-1)), key
+    # Logit noise and scaling change only the GMM logits (and the GMM's probability the memory starts from).
     noisy = dataclasses.replace(plain, logit_noise=1.0, logit_scale=0.5)
-    d, e = (sample_crops([sequence], logits, RefinerConfig(), noisy, step=5) for _ in range(2))
+    d, e = (sample_crops([sequence], logits, MEMORY, noisy, step=5) for _ in range(2))
     assert torch.equal(d["logits"], e["logits"]) and not torch.allclose(d["logits"], a["logits"])
-    for key in ("residual", "rgb", "target"):
+    for key in ("residual", "rgb", "flow", "first", "target"):
         assert torch.equal(d[key], a[key]), key
+    # Without the memory input a crop is one frame, and the flow is not read.
+    single = sample_crops([sequence], logits, RefinerConfig(use_previous=False), plain, step=5)
+    assert single["logits"].shape == (3, 1, 1, 16, 16) and single["flow"] is None
 
 
-def trained_refiner(steps: int = 150):
+def test_crops_follow_the_frames_in_order_and_stop_at_frame_0():
+    sequence = pixel_sequence("a", 6, 0)
+    logits = {"a": np.random.default_rng(0).normal(size=(6, 4, 6)).astype(np.float32)}
+    config = RefinerTrainConfig(batch_size=40, crop=48, flip_prob=0.0, unroll=3)
+    batch = sample_crops([sequence], logits, MEMORY, config, step=1)
+    frames = torch.from_numpy(sequence.frames).permute(0, 3, 1, 2).float() / 255.0  # whole frames: crop = frame
+    for i in range(config.batch_size):
+        t = int(np.flatnonzero([torch.equal(batch["target"][i], torch.from_numpy(m.astype(np.float32))) for m in sequence.masks])[0])
+        times = [t - 2, t - 1, t]
+        assert batch["first"][i].tolist() == [u <= 0 for u in times]
+        for k, u in enumerate(times):
+            assert torch.equal(batch["rgb"][i, k], frames[max(u, 0)])
+        if t - 3 < 0:
+            assert not batch["initial"][i].any()  # the memory starts empty at the sequence start
+        else:
+            assert batch["initial"][i].min() > 0  # the GMM's probability of frame t - 3
+    assert batch["first"][:, -1].any() and not batch["first"][:, -1].all()  # both cases were drawn
+
+
+def test_unrolled_training_feeds_the_refiner_its_own_outputs():
+    torch.manual_seed(0)
+    refiner = MaskRefiner(RefinerConfig(width=4, dilations=(1,), use_previous=True))
+    torch.nn.init.normal_(refiner.out.weight)
+    sequence = pixel_sequence("a", 6, 0)
+    logits = {"a": np.random.default_rng(0).normal(size=(6, 4, 6)).astype(np.float32)}
+    batch = sample_crops([sequence], logits, refiner.config, RefinerTrainConfig(batch_size=2, crop=16, unroll=3), step=2)
+    out = unrolled_logits(refiner, batch)
+    assert out.shape == (2, 16, 16) and out.requires_grad
+
+    previous = batch["initial"]  # the same recurrence written out frame by frame
+    for k in range(3):
+        memory = warp_previous(previous, batch["flow"][:, k]) * (~batch["first"][:, k]).float().view(-1, 1, 1, 1)
+        refined = refiner(batch["logits"][:, k], batch["residual"][:, k], batch["rgb"][:, k], memory)
+        previous = torch.sigmoid(refined)
+    assert torch.allclose(out, refined[:, 0], atol=1e-6)
+    out.sum().backward()
+    assert refiner.out.weight.grad is not None and refiner.out.weight.grad.abs().sum() > 0
+
+
+def trained_refiner(steps: int = 150, memory: bool = False):
     torch.manual_seed(0)
     gmm = GMM(TINY_GMM).eval()
     train = [pixel_sequence("a", 24, 0), pixel_sequence("b", 24, 1)]
     val = [pixel_sequence("v", 10, 2)]
     config = RefinerTrainConfig(steps=steps, batch_size=4, crop=24, lr=1e-2, eval_every=50, patience=10)
-    entry = train_refiner(gmm, RefinerConfig(width=8, dilations=(1, 2)), config, TrainConfig(), train,
+    entry = train_refiner(gmm, RefinerConfig(width=8, dilations=(1, 2), use_previous=memory), config, TrainConfig(), train,
                           lambda refiner: evaluate_gmm(gmm, val, 0, refiner), log=lambda _: None)
     return gmm, val, entry
 
@@ -153,28 +240,38 @@ def test_sequence_logits_are_the_causal_stream():
 
 
 def test_refined_prediction_is_causal_and_needs_its_inputs():
-    gmm, val, entry = trained_refiner(steps=50)
+    gmm, val, entry = trained_refiner(steps=50, memory=True)
     refiner = load_refiner({"refiner": entry}, "test")
     sequence = val[0]
 
-    def predict(frames: np.ndarray, residual: np.ndarray) -> list[np.ndarray]:
+    def predict(frames: np.ndarray, residual: np.ndarray, flow: np.ndarray) -> list[np.ndarray]:
         out = predict_sequence(gmm, iter(sequence.features), iter(sequence.cue), sequence.masks.shape[1:], 0,
-                               refiner, iter(frames), iter(residual))
+                               refiner, iter(frames), iter(residual), iter(flow))
         return [p.prob for p in out]
 
-    base = predict(sequence.frames, sequence.residual)
-    changed_frames, changed_residual = sequence.frames.copy(), sequence.residual.copy()
-    changed_frames[6:], changed_residual[6:] = 255, 9.0
-    changed = predict(changed_frames, changed_residual)
+    base = predict(sequence.frames, sequence.residual, sequence.flow)
+    changed_frames, changed_residual, changed_flow = sequence.frames.copy(), sequence.residual.copy(), sequence.flow.copy()
+    changed_frames[6:], changed_residual[6:], changed_flow[6:] = 255, 9.0, 4.0
+    changed = predict(changed_frames, changed_residual, changed_flow)
     for t in range(6):
         assert np.array_equal(base[t], changed[t]), t
     assert not np.array_equal(base[6], changed[6])
-    with pytest.raises(ValueError, match="needs the RGB frames and the flow residual"):
+    # The memory input carries frame 6's change forward even when only its flow differs.
+    flow_only = sequence.flow.copy()
+    flow_only[6] = 4.0
+    later = predict(sequence.frames, sequence.residual, flow_only)
+    assert np.array_equal(base[5], later[5]) and not np.array_equal(base[7], later[7])
+    with pytest.raises(ValueError, match="needs the frames, residuals, flows"):
         next(predict_sequence(gmm, iter(sequence.features), iter(sequence.cue), sequence.masks.shape[1:], 0, refiner))
 
 
 def test_load_refiner_absent_or_broken():
     assert load_refiner({"format": "x"}, "m.pt") is None
+    # A refiner saved before the memory input existed (no use_previous in its config) loads without it.
+    old = RefinerConfig(use_previous=False).to_dict()
+    del old["use_previous"]
+    loaded = load_refiner({"refiner": {"config": old, "state_dict": MaskRefiner(RefinerConfig(use_previous=False)).state_dict()}}, "m.pt")
+    assert loaded is not None and not loaded.config.use_previous
     entry = {"config": RefinerConfig(width=4).to_dict(), "state_dict": MaskRefiner(RefinerConfig(width=8)).state_dict()}
     with pytest.raises(ModelMismatchError, match="m.pt: unreadable pixel refiner"):
         load_refiner({"refiner": entry}, "m.pt")

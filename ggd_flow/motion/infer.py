@@ -2,7 +2,8 @@
 
 ``predict_sequence`` streams a sequence frame by frame through ``GMMStream``, so the mask of
 frame t depends on frames <= t only, then upsamples bilinearly to the frame size, refines the
-logits at pixel level when the checkpoint has a refiner (``refine``), applies the sigmoid and
+logits at pixel level when the checkpoint has a refiner (``refine``; with its memory input, from
+its own output of the frame before), applies the sigmoid and
 binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``).
 """
 
@@ -17,7 +18,7 @@ from ggd_flow.errors import GGDError, InputDataError
 from ggd_flow.metrics.masks import jaccard
 from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits
 from ggd_flow.motion.postprocess import binarize
-from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, pixel_inputs
+from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, memory_input, pixel_inputs
 from ggd_flow.motion.train import CHECKPOINT_FORMAT, TrainingSequence, upsample_logits
 
 
@@ -77,7 +78,8 @@ def load_refiner(checkpoint: dict, source: str) -> MaskRefiner | None:
     if entry is None:
         return None
     try:
-        refiner = MaskRefiner(RefinerConfig.from_dict(entry["config"]))
+        # Refiners saved before the memory input existed have none.
+        refiner = MaskRefiner(RefinerConfig.from_dict({"use_previous": False, **entry["config"]}))
         refiner.load_state_dict(entry["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise ModelMismatchError(f"{source}: unreadable pixel refiner ({error}); retrain the model") from error
@@ -93,26 +95,36 @@ def predict_sequence(
     refiner: MaskRefiner | None = None,
     frames: Iterable[np.ndarray] | None = None,  # yields [H, W, 3] uint8 RGB per frame (refiner only)
     residuals: Iterable[np.ndarray] | None = None,  # yields [H, W, 2] residual pixels per frame (refiner only)
+    flows: Iterable[np.ndarray] | None = None,  # yields [H, W, 2] flow t-1 -> t pixels per frame (refiner memory)
 ) -> Iterator[FramePrediction]:
     """Causal prediction: frame t's output is yielded before frame t+1 is read. With ``refiner``,
-    frame t's upsampled logits are refined with frame t's RGB and residual before the sigmoid."""
-    if refiner is not None and ((refiner.config.use_rgb and frames is None) or (refiner.config.use_residual and residuals is None)):
-        raise ValueError("this model's pixel refiner needs the RGB frames and the flow residual")
-    frame_iter = iter(frames) if refiner is not None and refiner.config.use_rgb else None
-    residual_iter = iter(residuals) if refiner is not None and refiner.config.use_residual else None
+    frame t's upsampled logits are refined with frame t's RGB, residual and (memory input) the
+    refiner's own probability of frame t-1 moved by frame t's flow, before the sigmoid."""
+    streams = {}
+    if refiner is not None:
+        used = {"frames": (frames, refiner.config.use_rgb), "residuals": (residuals, refiner.config.use_residual),
+                "flows": (flows, refiner.config.use_previous)}
+        missing = [name for name, (stream, needed) in used.items() if needed and stream is None]
+        if missing:
+            raise ValueError(f"this model's pixel refiner needs the {', '.join(missing)} (RGB frames and flow stage arrays)")
+        streams = {name: iter(stream) for name, (stream, needed) in used.items() if needed}
+    previous = torch.zeros((1, 1, *frame_hw))  # the refiner's last probability (memory input)
     for index, logits in enumerate(stream_logits(model, features, cues)):
         upsampled = upsample_logits(logits[None].float(), tuple(frame_hw))  # [1, H, W]
         if refiner is not None:
             try:
-                frame = None if frame_iter is None else np.asarray(next(frame_iter))[None]
-                residual = None if residual_iter is None else np.asarray(next(residual_iter))[None]
+                current = {name: np.asarray(next(stream))[None] for name, stream in streams.items()}
             except StopIteration:
-                raise InputDataError(f"the frames or the flow residual end before frame {index}; the refiner "
-                                     "needs both for every frame (rerun ingest and flow)", frame=index) from None
-            residual_t, rgb_t = pixel_inputs(refiner.config, frame, residual)
+                raise InputDataError(f"the frames or the flow stage's arrays end before frame {index}; the refiner "
+                                     "needs them for every frame (rerun ingest and flow)", frame=index) from None
+            inputs = pixel_inputs(refiner.config, current.get("frames"), current.get("residuals"), current.get("flows"))
             with torch.no_grad():
-                upsampled = refiner(upsampled[:, None], residual_t, rgb_t)[:, 0]
-        prob = torch.sigmoid(upsampled[0]).numpy()
+                memory = (memory_input(previous, inputs.flow, torch.tensor([index == 0]))
+                          if refiner.config.use_previous else None)
+                upsampled = refiner(upsampled[:, None], inputs.residual, inputs.rgb, memory)[:, 0]
+        probability = torch.sigmoid(upsampled)  # [1, H, W]
+        previous = probability[:, None]
+        prob = probability[0].numpy()
         yield FramePrediction(prob, binarize(prob, dilation_radius))
 
 
@@ -120,10 +132,11 @@ def predict_training_sequence(
     model: GMM, sequence: TrainingSequence, dilation_radius: int, refiner: MaskRefiner | None = None
 ) -> Iterator[FramePrediction]:
     """:func:`predict_sequence` over a :class:`TrainingSequence` (its cue only if the model uses one,
-    its frames and residual only with a refiner), at the size of its ground-truth masks."""
+    its frames, residual and flow only with a refiner), at the size of its ground-truth masks."""
     cues = sequence.per_frame("cue") if model.config.cue_channels else None
     return predict_sequence(model, sequence.per_frame("features"), cues, tuple(sequence.masks.shape[1:]),
-                            dilation_radius, refiner, sequence.per_frame("frames"), sequence.per_frame("residual"))
+                            dilation_radius, refiner, sequence.per_frame("frames"), sequence.per_frame("residual"),
+                            sequence.per_frame("flow"))
 
 
 def evaluate_gmm(

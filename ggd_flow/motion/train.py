@@ -117,6 +117,7 @@ class TrainingSequence:
     """True for toy sequences (drawn with probability ``toy_fraction``)."""
     frames: object | None = None  # [N, H, W, 3] uint8 RGB; needed only to train the pixel refiner
     residual: object | None = None  # [N, H, W, 2] ego-motion residual in pixels (03_flow); refiner only
+    flow: object | None = None  # [N, H, W, 2] flow t-1 -> t in pixels (03_flow); refiner memory only
 
     def __post_init__(self) -> None:
         n = self.features.shape[0]
@@ -125,7 +126,7 @@ class TrainingSequence:
                 f"sequence '{self.name}': features {tuple(self.features.shape)}, masks {tuple(self.masks.shape)} and "
                 f"cue {None if self.cue is None else tuple(self.cue.shape)} disagree on frames or grid"
             )
-        for name, array, channels in (("frames", self.frames, 3), ("residual", self.residual, 2)):
+        for name, array, channels in (("frames", self.frames, 3), ("residual", self.residual, 2), ("flow", self.flow, 2)):
             if array is not None and tuple(array.shape) != (*self.masks.shape, channels):
                 raise ValueError(
                     f"sequence '{self.name}': {name} {tuple(array.shape)} do not match masks {tuple(self.masks.shape)}"
