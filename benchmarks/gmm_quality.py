@@ -62,6 +62,7 @@ REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
     "refiner width 32": ({"width": 32}, {}),
     "refiner, noisy GMM logits": ({}, {"logit_noise": 1.0, "logit_scale": 0.5}),
     "refiner with memory": ({"use_previous": True}, {}),
+    "refiner dilations 1-3-9-27": ({"dilations": [1, 3, 9, 27]}, {}),
 }
 """Refiner variant name -> overrides of the catalog's ``gmm.refiner:`` and ``gmm.refiner_training:`` blocks."""
 
