@@ -278,8 +278,10 @@ def sample_crops(
         flip = rng.random() < config.flip_prob
         scale = float(np.exp(logit_rng.uniform(-config.logit_scale, config.logit_scale)))
 
-        def crop(array: np.ndarray, negate_x: bool = False) -> np.ndarray:
-            array = np.asarray(array, np.float32 if array.dtype != np.uint8 else np.uint8)[top : top + crop_h, left : left + crop_w]
+        def crop(array: np.ndarray, negate_x: bool = False) -> np.ndarray:  # RGB stays uint8, the rest float32
+            array = np.asarray(array)[top : top + crop_h, left : left + crop_w]
+            if array.dtype != np.uint8:
+                array = array.astype(np.float32)
             if flip:
                 array = array[:, ::-1].copy()
                 if negate_x:
