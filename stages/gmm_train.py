@@ -41,9 +41,10 @@ def training_inputs(ctx: StepContext) -> list[InputRef]:
     return [InputRef(name, seq) for seq in train + val for name in names]
 
 
-def load_sequence(ctx: StepContext, seq: str, use_cue: bool, pixels: bool = False):
+def load_sequence(ctx: StepContext, seq: str, use_cue: bool, pixels: bool = False, dense_flow: bool = False):
     """One sequence's arrays, read into memory (features float16 as stored: a few MB per sequence;
-    with ``pixels`` also the RGB frames, the dense residual and the flow the refiner trains on, ~60 MB more)."""
+    with ``pixels`` also the RGB frames and the dense residual the refiner trains on, ~30 MB more,
+    and with ``dense_flow`` the flow a refiner with the memory input needs, ~30 MB more)."""
     import numpy as np
 
     from ggd_flow.errors import InputDataError
@@ -54,8 +55,8 @@ def load_sequence(ctx: StepContext, seq: str, use_cue: bool, pixels: bool = Fals
     flow = ctx.load("flow", seq)
     frames = ctx.load("frames", seq) if pixels else None
     if (features.shape[0] != masks.shape[0] or flow["cue"].shape[:3] != features.shape[:3]
-            or (pixels and (frames.shape[:3] != masks.shape or flow["residual"].shape[:3] != masks.shape
-                            or flow["flow"].shape[:3] != masks.shape))):
+            or (pixels and (frames.shape[:3] != masks.shape or flow["residual"].shape[:3] != masks.shape))
+            or (dense_flow and flow["flow"].shape[:3] != masks.shape)):
         raise InputDataError(
             f"sequence '{seq}': features {features.shape}, gt_masks {masks.shape}, flow cue {flow['cue'].shape}"
             + (f", frames {frames.shape}, flow residual {flow['residual'].shape} and flow {flow['flow'].shape}" if pixels else "")
@@ -69,7 +70,7 @@ def load_sequence(ctx: StepContext, seq: str, use_cue: bool, pixels: bool = Fals
         synthetic=ctx.catalog.sequences[seq].get("source") == "toy",
         frames=np.asarray(frames[:]) if pixels else None,
         residual=np.asarray(flow["residual"][:]) if pixels else None,
-        flow=np.asarray(flow["flow"][:]) if pixels else None,
+        flow=np.asarray(flow["flow"][:]) if dense_flow else None,
     )
 
 
@@ -89,8 +90,16 @@ def run(ctx: StepContext) -> dict:
     params = dict(ctx.param("gmm"))
     use_cue = bool(params.get("use_cue", True))
     refine = bool(params.get("refine", False))
-    train = [load_sequence(ctx, s, use_cue, refine) for s in ctx.progress(train_names, desc="loading training sequences")]
-    val = [load_sequence(ctx, s, use_cue, refine) for s in ctx.progress(val_names, desc="loading validation sequences")]
+    # Parsed before the GMM trains, so a bad refiner setting fails at once, not minutes later.
+    refiner_config = RefinerConfig.from_dict(dict(params.get("refiner") or {}))
+    refiner_training = RefinerTrainConfig.from_dict(dict(params.get("refiner_training") or {}))
+    memory = refine and refiner_config.use_previous
+
+    def load(names: list[str], desc: str) -> list:
+        return [load_sequence(ctx, s, use_cue, refine, memory) for s in ctx.progress(names, desc=desc)]
+
+    train = load(train_names, "loading training sequences")
+    val = load(val_names, "loading validation sequences")
     attrs = dict(ctx.load("features", train_names[0]).attrs)
     backbone, patch_size = attrs.get("backbone"), attrs.get("patch_size")
     for seq in train_names + val_names:
@@ -144,8 +153,6 @@ def run(ctx: StepContext) -> dict:
         # The GMM phase is resumable; this phase (a few minutes) restarts from the finished GMM if killed.
         keep({**checkpoint, "last_state_dict": checkpoint["state_dict"], "gmm_finished": True})
         gmm = load_gmm(checkpoint, "the GMM just trained")
-        refiner_config = RefinerConfig.from_dict(dict(params.get("refiner") or {}))
-        refiner_training = RefinerTrainConfig.from_dict(dict(params.get("refiner_training") or {}))
         checkpoint = {**checkpoint, "refiner": train_refiner(
             gmm, refiner_config, refiner_training, train_config, train,
             lambda refiner: evaluate_gmm(gmm, val, dilation_radius, refiner), log=ctx.log.info,

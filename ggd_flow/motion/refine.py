@@ -264,7 +264,8 @@ def sample_crops(
     height, width = sequence.masks.shape[1:]
     crop_h, crop_w = min(config.crop, height), min(config.crop, width)
     count = config.unroll if refiner_config.use_previous else 1
-    sources = {"frames": sequence.frames, "residual": sequence.residual, "flow": sequence.flow}
+    used = {"frames": refiner_config.use_rgb, "residual": refiner_config.use_residual, "flow": refiner_config.use_previous}
+    sources = {name: getattr(sequence, name) if needed else None for name, needed in used.items()}  # read only what is used
     parts: dict[str, list] = {"logits": [], "initial": [], "first": [], "target": [], **{name: [] for name in sources}}
 
     def upsampled(t: int, scale: float) -> np.ndarray:  # [H, W] one frame's GMM logits at the frame size
@@ -291,9 +292,9 @@ def sample_crops(
         times = [t - count + 1 + k for k in range(count)]
         parts["logits"].append(np.stack([crop(upsampled(max(u, 0), scale)) for u in times]))
         parts["first"].append([u <= 0 for u in times])
-        before = times[0] - 1
-        parts["initial"].append(crop(1 / (1 + np.exp(-upsampled(before, scale)))) if before >= 0
-                                else np.zeros((crop_h, crop_w), np.float32))
+        before = times[0] - 1  # the memory starts from the GMM's probability of this frame
+        parts["initial"].append(crop(1 / (1 + np.exp(-upsampled(before, scale))))
+                                if refiner_config.use_previous and before >= 0 else np.zeros((crop_h, crop_w), np.float32))
         parts["target"].append(crop(sequence.masks[t]))
         for name, array in sources.items():
             parts[name].append(None if array is None else np.stack([crop(array[max(u, 0)], name != "frames") for u in times]))
