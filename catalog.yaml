@@ -56,6 +56,9 @@ params:
     compile: false           # torch.compile the network (needs a C++ compiler; one-off compile; faster, see docs/features.md)
   flow:
     dis_preset: medium       # OpenCV DIS preset: ultrafast | fast | medium (see docs/motion_cue.md for speed/J)
+    dis_finest_scale: 0      # finest pyramid level DIS refines on (0: full resolution); null keeps the preset's (medium: 1)
+    dis_patch_size: 6        # DIS patch side (pixels); null keeps the preset's (medium: 12)
+    dis_patch_stride: 3      # DIS patch stride (pixels); null keeps the preset's (medium: 8)
     ego_motion: homography   # global motion removed from the flow: homography | fundamental | none
     sample_step: 8           # stride (pixels) of the grid of flow correspondences the ego-motion is fitted to
     ransac_threshold: 1.0    # RANSAC inlier threshold in pixels

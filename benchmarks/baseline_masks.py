@@ -2,10 +2,13 @@
 
 Reads the DAVIS frames and annotations directly (resized to long side 320, as ingest does), runs
 the ggd_flow functions and prints J/F per sequence for each configuration given; lists of values
-(comma-separated) are swept, the flow being computed once per DIS preset.
+(comma-separated) are swept, the flow being computed once per DIS setting. A DIS setting is a
+preset, optionally followed by ``@finest_scale/patch_size/patch_stride`` (``medium@0/6/3`` is the
+flow stage's default; plain ``medium`` is OpenCV's preset).
 
     nice -n 10 .venv/bin/python benchmarks/baseline_masks.py
-    nice -n 10 .venv/bin/python benchmarks/baseline_masks.py --preset ultrafast,fast,medium \
+    nice -n 10 .venv/bin/python benchmarks/baseline_masks.py --dis medium,medium@0/6/3 --radius 0,2
+    nice -n 10 .venv/bin/python benchmarks/baseline_masks.py --dis ultrafast,fast,medium \
         --ego-motion homography,fundamental,none --half-cue 0.5,1,2 --radius 0,2,4
 
 Frame 0 has no flow, so frames 1..N-1 are scored.
@@ -47,9 +50,15 @@ def read_sequence(name: str, long_side: int) -> tuple[list[np.ndarray], list[np.
     return grays, masks
 
 
+def dis_estimator(setting: str) -> FlowEstimator:
+    """``'medium'`` -> the preset; ``'medium@0/6/3'`` -> it with finest scale 0, patch 6, stride 3."""
+    preset, _, overrides = setting.partition("@")
+    return FlowEstimator(preset, *(int(value) for value in overrides.split("/"))) if overrides else FlowEstimator(preset)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--preset", default="medium", help="DIS presets, comma-separated")
+    parser.add_argument("--dis", default="medium@0/6/3", help="DIS settings, comma-separated (see above)")
     parser.add_argument("--ego-motion", default="homography", help="ego-motion models, comma-separated")
     parser.add_argument("--half-cue", default="0.5", help="classical_motion_prob half_cue values, comma-separated")
     parser.add_argument("--radius", default="2", help="dilation radii, comma-separated")
@@ -61,7 +70,7 @@ def main() -> None:
     args = parser.parse_args()
     if not DAVIS.exists():
         raise SystemExit(f"DAVIS 2016 not found at {DAVIS}")
-    presets = args.preset.split(",")
+    flows = args.dis.split(",")
     models = args.ego_motion.split(",")
     half_cues = [float(v) for v in args.half_cue.split(",")]
     radii = [int(v) for v in args.radius.split(",")]
@@ -69,45 +78,47 @@ def main() -> None:
     names = args.sequences.split(",") if args.sequences else sorted(p.name for p in (DAVIS / "JPEGImages" / "480p").iterdir())
 
     tables: dict[tuple, dict[str, pd.DataFrame]] = {}
-    flow_seconds = {preset: 0.0 for preset in presets}
+    flow_seconds = {flow: 0.0 for flow in flows}
     fit_seconds = {model: 0.0 for model in models}
     pairs = 0
     for name in names:
         grays, gts = read_sequence(name, args.long_side)
         pairs += len(grays) - 1
-        for preset in presets:
-            estimator = FlowEstimator(preset)
+        for setting in flows:
+            estimator = dis_estimator(setting)
             masks: dict[tuple, list[np.ndarray]] = {}
             for prev_gray, gray in zip(grays[:-1], grays[1:]):
                 start = time.perf_counter()
                 flow = estimator(prev_gray, gray)
-                flow_seconds[preset] += time.perf_counter() - start
+                flow_seconds[setting] += time.perf_counter() - start
                 for model in models:
                     start = time.perf_counter()
-                    residual, _ = ego_motion_residual(flow, FlowConfig(dis_preset=preset, ego_motion=model))
+                    residual, _ = ego_motion_residual(flow, FlowConfig(ego_motion=model))
                     fit_seconds[model] += time.perf_counter() - start
                     for half_cue in half_cues:
                         prob = classical_motion_prob(residual, half_cue)
                         for radius in radii:
-                            masks.setdefault((preset, model, half_cue, radius), []).append(binarize(prob, radius, rule))
+                            key = (setting, model, half_cue, radius)
+                            masks.setdefault(key, []).append(binarize(prob, radius, rule))
             for key, predicted in masks.items():
                 tables.setdefault(key, {})[name] = sequence_scores(predicted, gts[1:], indices=range(1, len(gts)))[0]
 
     pd.set_option("display.width", 200)
     print(f"{len(names)} sequences, {pairs} frame pairs at long side {args.long_side}; {rule}")
-    for preset in presets:
-        print(f"DIS {preset}: {1000 * flow_seconds[preset] / pairs:.1f} ms/pair")
+    for setting, seconds in flow_seconds.items():
+        print(f"DIS {setting}: {1000 * seconds / pairs:.1f} ms/pair")
     for model in models:
-        print(f"ego-motion {model}: {1000 * fit_seconds[model] / (pairs * len(presets)):.1f} ms/pair (fit + residual)")
+        print(f"ego-motion {model}: {1000 * fit_seconds[model] / (pairs * len(flows)):.1f} ms/pair (fit + residual)")
     summary_rows = []
     for index, (key, per_sequence) in enumerate(tables.items()):
         summary = summarise_mask_metrics(per_sequence)
         if index == 0 or args.per_sequence:
-            print(f"\npreset={key[0]} ego_motion={key[1]} half_cue={key[2]} radius={key[3]}")
+            print(f"\ndis={key[0]} ego_motion={key[1]} half_cue={key[2]} radius={key[3]}")
             print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
         overall = summary.iloc[-1]
         empty = sum(int((table["pred_fraction"] == 0).sum()) for table in per_sequence.values())
-        summary_rows.append(dict(zip(("preset", "ego_motion", "half_cue", "radius"), key), J=overall.J_mean, F=overall.F_mean, empty_masks=empty))
+        columns = ("dis", "ego_motion", "half_cue", "radius")
+        summary_rows.append(dict(zip(columns, key), J=overall.J_mean, F=overall.F_mean, empty_masks=empty))
     print("\nall configurations (mean over sequences; empty_masks: frames given an empty mask):")
     print(pd.DataFrame(summary_rows).to_string(index=False, float_format=lambda v: f"{v:.3f}"))
 

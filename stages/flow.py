@@ -45,6 +45,9 @@ def run(ctx: StepContext) -> dict:
         {
             "method": "opencv-dis",
             "preset": config.dis_preset,
+            "dis_finest_scale": config.dis_finest_scale,
+            "dis_patch_size": config.dis_patch_size,
+            "dis_patch_stride": config.dis_patch_stride,
             "ego_motion": config.ego_motion,
             "sample_step": config.sample_step,
             "ransac_threshold": config.ransac_threshold,

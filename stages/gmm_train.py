@@ -14,6 +14,10 @@ from __future__ import annotations
 from ggd_flow.engine.stage import InputRef, Stage, StepContext
 
 
+TRAINING_FLOW_KEYS = ("preset", "dis_finest_scale", "dis_patch_size", "dis_patch_stride", "ego_motion")
+"""Flow-artifact attributes a checkpoint records (None: the preset's value, or an artifact older than the key)."""
+
+
 def split_sequences(ctx: StepContext) -> tuple[list[str], list[str]]:
     """``(train, val)`` sequence names from ``gmm.train_sequences`` / ``gmm.val_sequences``, checked."""
     from ggd_flow.errors import CatalogError
@@ -114,6 +118,7 @@ def run(ctx: StepContext) -> dict:
             f"features of '{train_names[0]}' were made with '{backbone}', the catalog asks for "
             f"'{ctx.param('features.backbone')}'; re-run the features stage"
         )
+    flow_attrs = dict(ctx.load("flow", train_names[0]).attrs)
     model_config = model_config_from_params(params, feature_dim=int(train[0].features.shape[-1]))
     train_config = TrainConfig.from_params(params)
     dilation_radius = int(params.get("val_dilation_radius", 2))
@@ -122,6 +127,8 @@ def run(ctx: StepContext) -> dict:
         "patch_size": int(patch_size),
         "cue": {"channels": model_config.cue_channels, "source": "03_flow cue (ego-motion residual, 1 % of diagonal)"},
         "split": {"train": train_names, "val": val_names},
+        # The flow the cue and residual came from; a model may run on another (docs/gmm.md, "Flow resolution").
+        "flow": {key: flow_attrs.get(key) for key in TRAINING_FLOW_KEYS},
         "val_dilation_radius": dilation_radius,
     }
     resume_path = ctx.catalog.dataset("gmm_model", None).filepath.with_suffix(".resume.pt")

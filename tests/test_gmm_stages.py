@@ -52,6 +52,8 @@ def test_trained_model_checkpoint_records_its_provenance(trained):
     checkpoint = torch.load(trained / "models" / "gmm" / "alike-n.pt", weights_only=True)
     assert checkpoint["backbone"] == "alike-n" and checkpoint["patch_size"] == 14
     assert checkpoint["split"] == {"train": ["toy_walker_ci"], "val": ["toy_crowd_ci"]}
+    assert checkpoint["flow"] == {"preset": "medium", "dis_finest_scale": 0, "dis_patch_size": 6,
+                                  "dis_patch_stride": 3, "ego_motion": "homography"}
     assert checkpoint["config"]["queue_length"] == 3 and checkpoint["cue"]["channels"] == 2
     assert "J" in checkpoint["metrics"] and "optimizer" not in checkpoint
     refiner = checkpoint["refiner"]

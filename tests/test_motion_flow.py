@@ -68,6 +68,27 @@ def test_config_validation_names_the_key():
     with pytest.raises(CatalogError, match="unknown key\\(s\\) \\['presett'\\] in params.flow"):
         FlowConfig.from_params({"presett": "fast"})
     assert FlowConfig.from_params({"dis_preset": "fast"}).dis_preset == "fast"
+    with pytest.raises(CatalogError, match="flow.dis_finest_scale"):
+        FlowConfig(dis_finest_scale=-1)
+    with pytest.raises(CatalogError, match="flow.dis_patch_stride"):
+        FlowConfig(dis_patch_size=6, dis_patch_stride=7)
+    assert FlowConfig.from_params({"dis_finest_scale": None}).dis_finest_scale is None
+
+
+def test_dis_settings_reach_opencv_and_none_keeps_the_preset():
+    previous, current, _, _ = homography_scene()
+    preset = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM).calc(previous, current, None)
+    np.testing.assert_array_equal(FlowEstimator("medium")(previous, current), preset)
+    opencv = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    opencv.setFinestScale(0)
+    opencv.setPatchSize(6)
+    opencv.setPatchStride(3)
+    tuned = opencv.calc(previous, current, None)
+    np.testing.assert_array_equal(FlowEstimator.from_config(FlowConfig())(previous, current), tuned)
+    assert np.abs(tuned - preset).max() > 0.01  # the defaults are not the preset's
+    frames = [np.repeat(frame[..., None], 3, axis=2) for frame in (previous, current)]
+    streamed = list(motion_frames(iter(frames), FlowConfig()))
+    np.testing.assert_array_equal(streamed[1].flow, tuned)
 
 
 def test_flow_estimator_shape_dtype_and_wrong_input():
@@ -252,7 +273,26 @@ def test_flow_and_mask_eval_stages_through_the_engine(tmp_path):
     table = scored.load()
     assert table.columns.tolist() == ["index", "J", "F", "pred_fraction", "gt_fraction"]
     assert table["J"].iloc[0] == 0.0  # frame 0: no flow, empty mask, non-empty truth
-    assert table["J"].iloc[1] > 0.7  # the translating patch is found
+    assert table["J"].iloc[1] > 0.6  # the translating patch is found (0.70 with the default DIS settings)
     assert b"summary" in pq.read_schema(scored.filepath).metadata
     empty = catalog.dataset("mask_metrics", "without_gt").load()
     assert len(empty) == 0 and empty.columns.tolist() == table.columns.tolist()
+
+
+def test_shipped_training_flow_overlay_restores_the_preset(tmp_path):
+    """catalogs/shipped_training_flow.yaml (reproducing the shipped model) changes the flow settings only."""
+    from ggd_flow.engine.catalog import load_catalog
+
+    root = Path(__file__).resolve().parents[1]
+    base = load_catalog([root / "catalog.yaml", root / "catalogs" / "davis.yaml"], data_dir=tmp_path)
+    pinned = load_catalog(
+        [root / "catalog.yaml", root / "catalogs" / "davis.yaml", root / "catalogs" / "shipped_training_flow.yaml"],
+        data_dir=tmp_path,
+    )
+    config = FlowConfig.from_params(dict(pinned.params_for(None)["flow"]))
+    assert (config.dis_preset, config.dis_finest_scale, config.dis_patch_size, config.dis_patch_stride) == (
+        "medium", None, None, None
+    )
+    assert FlowConfig.from_params(dict(base.params_for(None)["flow"])) == FlowConfig(patch_size=config.patch_size)
+    assert pinned.sequences == base.sequences
+    assert pinned.params_for(None)["gmm"] == base.params_for(None)["gmm"]

@@ -42,6 +42,13 @@ class FlowConfig:
 
     dis_preset: str = "medium"
     """OpenCV DIS preset: ultrafast | fast | medium (speed/quality, see docs/motion_cue.md)."""
+    dis_finest_scale: int | None = 0
+    """Finest pyramid level DIS refines the flow on (0: full resolution); None keeps the preset's
+    (medium: 1, i.e. half resolution, then upsampled)."""
+    dis_patch_size: int | None = 6
+    """Side of the patches DIS matches, pixels; None keeps the preset's (medium: 12)."""
+    dis_patch_stride: int | None = 3
+    """Stride between those patches, pixels; None keeps the preset's (medium: 8)."""
     ego_motion: str = "homography"
     """Global motion model removed from the flow: homography | fundamental | none."""
     sample_step: int = 8
@@ -58,6 +65,14 @@ class FlowConfig:
             raise CatalogError(f"flow.dis_preset is '{self.dis_preset}'; use one of {sorted(DIS_PRESETS)}")
         if self.ego_motion not in EGO_MOTION_MODELS:
             raise CatalogError(f"flow.ego_motion is '{self.ego_motion}'; use one of {list(EGO_MOTION_MODELS)}")
+        if self.dis_finest_scale is not None and not 0 <= self.dis_finest_scale <= 4:
+            raise CatalogError(f"flow.dis_finest_scale is {self.dis_finest_scale}; use null or a pyramid level 0..4")
+        size, stride = self.dis_patch_size, self.dis_patch_stride
+        if (size is not None and size < 2) or (stride is not None and not 1 <= stride <= (size or 8)):
+            raise CatalogError(
+                f"flow.dis_patch_size must be null or >= 2 and flow.dis_patch_stride null or 1..patch size "
+                f"(got {size}, {stride})"
+            )
         if self.sample_step < 1 or self.ransac_threshold <= 0 or self.patch_size < 1:
             raise CatalogError(
                 "flow.sample_step and flow.patch_size must be >= 1 and flow.ransac_threshold > 0 "
@@ -104,11 +119,28 @@ class FlowEstimator:
     DIS keeps no state between calls (no initial flow is passed), so reuse is deterministic.
     """
 
-    def __init__(self, preset: str = "medium"):
+    def __init__(
+        self,
+        preset: str = "medium",
+        finest_scale: int | None = None,
+        patch_size: int | None = None,
+        patch_stride: int | None = None,
+    ):
+        """``preset`` sets every DIS parameter; the others, where not None, override the preset's."""
         if preset not in DIS_PRESETS:
             raise CatalogError(f"DIS preset '{preset}' is unknown; use one of {sorted(DIS_PRESETS)}")
         self.preset = preset
         self._dis = cv2.DISOpticalFlow_create(DIS_PRESETS[preset])
+        if finest_scale is not None:
+            self._dis.setFinestScale(finest_scale)
+        if patch_size is not None:
+            self._dis.setPatchSize(patch_size)
+        if patch_stride is not None:
+            self._dis.setPatchStride(patch_stride)
+
+    @classmethod
+    def from_config(cls, config: "FlowConfig") -> "FlowEstimator":
+        return cls(config.dis_preset, config.dis_finest_scale, config.dis_patch_size, config.dis_patch_stride)
 
     def __call__(self, prev_gray: np.ndarray, gray: np.ndarray) -> np.ndarray:
         """``prev_gray, gray: [H, W] uint8`` -> flow ``[H, W, 2] float32`` (dx, dy) from prev to gray."""
@@ -231,7 +263,7 @@ def motion_frames(frames: Iterable[np.ndarray], config: FlowConfig = FlowConfig(
 
     Only frames t-1 and t are held. Frame 0 yields zeros with ``valid=False``.
     """
-    estimator = FlowEstimator(config.dis_preset)
+    estimator = FlowEstimator.from_config(config)
     prev_gray = None
     for index, frame in enumerate(frames):
         frame = np.asarray(frame)
