@@ -56,6 +56,8 @@ params:
     compile: false           # torch.compile the network (needs a C++ compiler; one-off compile; faster, see docs/features.md)
   flow:
     dis_preset: medium       # OpenCV DIS preset: ultrafast | fast | medium (see docs/motion_cue.md for speed/J)
+    # The shipped motion model runs best on this finer flow but was trained on the preset's (all three null):
+    # catalogs/shipped_training_flow.yaml reproduces it; gmm_train on this flow scored lower (docs/gmm.md).
     dis_finest_scale: 0      # finest pyramid level DIS refines on (0: full resolution); null keeps the preset's (medium: 1)
     dis_patch_size: 6        # DIS patch side (pixels); null keeps the preset's (medium: 12)
     dis_patch_stride: 3      # DIS patch stride (pixels); null keeps the preset's (medium: 8)
