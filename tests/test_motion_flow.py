@@ -72,6 +72,7 @@ def test_config_validation_names_the_key():
         FlowConfig(dis_finest_scale=-1)
     with pytest.raises(CatalogError, match="flow.dis_patch_stride"):
         FlowConfig(dis_patch_size=6, dis_patch_stride=7)
+    assert FlowConfig(dis_patch_size=None, dis_patch_stride=10).dis_patch_stride == 10  # medium's patch is 12
     assert FlowConfig.from_params({"dis_finest_scale": None}).dis_finest_scale is None
 
 

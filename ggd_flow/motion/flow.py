@@ -68,7 +68,8 @@ class FlowConfig:
         if self.dis_finest_scale is not None and not 0 <= self.dis_finest_scale <= 4:
             raise CatalogError(f"flow.dis_finest_scale is {self.dis_finest_scale}; use null or a pyramid level 0..4")
         size, stride = self.dis_patch_size, self.dis_patch_stride
-        if (size is not None and size < 2) or (stride is not None and not 1 <= stride <= (size or 8)):
+        # A null patch size means the preset's, so the stride is checked only against an explicit size.
+        if (size is not None and size < 2) or (stride is not None and (stride < 1 or (size is not None and stride > size))):
             raise CatalogError(
                 f"flow.dis_patch_size must be null or >= 2 and flow.dis_patch_stride null or 1..patch size "
                 f"(got {size}, {stride})"
