@@ -49,7 +49,7 @@ params:
     backbone: alike-n        # alike-n (shipped, offline) | dinov2_vits14 | dinov2_vits14_reg | dinov2_vitb14 | dinov2_vitl14 ...
     weights: null            # path to the backbone's .pth (null: shipped alike-n, or DINOv2's file in $TORCH_HOME/hub/checkpoints)
     patch_size: 14           # stride of the patch grid in resized-image pixels
-    batch_size: 8
+    batch_size: null         # frames per forward pass (null: 8 for ALIKE; for DINOv2 by input size and width, ViT-S/14 at 240x320: 16)
     threads: 0               # torch threads (0: one per core given to this worker)
     precision: fp32          # fp32 | bf16-autocast | bf16 (whole network in bfloat16); see docs/features.md for speed and accuracy
     device: cpu              # cpu | cuda

@@ -1,9 +1,11 @@
 """Feature extraction speed per backbone, frame size and precision, against a large matmul.
 
-    .venv/bin/python benchmarks/features.py [--batch-size 8] [--repeats 5] [--threads 0] [--cases dinov2_vits14:224x294]
-        [--compile]
+    .venv/bin/python benchmarks/features.py [--batch-size 0 [8 16 ...]] [--repeats 5] [--rounds 1] [--threads 0]
+        [--cases dinov2_vits14:224x294] [--precisions bf16] [--compile]
 
-Prints one markdown table row per (backbone, frame size, precision): ms and frames/s of
+Prints one markdown table row per (backbone, frame size, precision): the batch size (by default
+the stage's, ``features.batch_size: null``: 8 for ALIKE; for ViT-S/14 16, 16 and 6 frames at
+224x294, 240x320 and 384x512, for ViT-B/14 8), ms and frames/s of
 ``extract_patch_features`` (resize included); the FLOPs it performs (convolutions and matrix
 products, counted by torch's FlopCounterMode, attention added) and the GFLOP/s this achieves; the
 rate of a 2048^3 matmul of the same precision, the faster of one measured just before and one
@@ -11,6 +13,10 @@ just after the row (so both see the same CPU contention, and a slow moment canno
 row); and the time over the matmul-bound time of two FLOP counts: the network's (its
 plain forward: for ALIKE the full-resolution descriptor map, for DINOv2 the same as executed) and
 the executed ones (ALIKE's pooled fast path skips what the patch grid throws away). With
+``--rounds K`` the whole table is timed K times over, each row between its own two matmuls, so a
+slow spell of the shared CPU (which moves single measurements by 5-10 %) lands on every row alike;
+the table gives the medians and the range of the network ratio over the rounds. The table is
+printed once every round has run. ``--batch-size 8 16`` gives each case a set of rows per batch size. With
 ``--compile`` each precision gets a second row under ``torch.compile`` (``features.compile``;
 the compile time is printed, not counted). Then the accuracy cost of both bfloat16 modes against
 fp32.
@@ -24,10 +30,13 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import os
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -40,6 +49,7 @@ from ggd_flow.features.dinov2 import DINOV2_MODELS, DinoVisionTransformer  # noq
 from ggd_flow.features.extract import (  # noqa: E402
     PRECISIONS,
     Backbone,
+    FeatureConfig,
     compile_backbone,
     extract_patch_features,
     for_inference,
@@ -143,10 +153,44 @@ def accuracy_row(exact: np.ndarray, approx: np.ndarray, name: str, size: tuple[i
     )
 
 
+@dataclass
+class TimedRow:
+    """One table row: what is timed, its FLOPs per frame, and one (seconds per frame, matmul GFLOP/s) per round."""
+
+    backbone: str
+    frame_size: tuple[int, int]
+    batch: int
+    label: str
+    extract: Callable[[], np.ndarray]
+    network_gflop: float
+    executed_gflop: float
+    matmul_dtype: torch.dtype
+    rounds: list[tuple[float, float]] = field(default_factory=list)
+
+    def markdown(self) -> str:
+        seconds = float(np.median([s for s, _ in self.rounds]))
+        rate = float(np.median([r for _, r in self.rounds]))
+        network = [s / (self.network_gflop / r) for s, r in self.rounds]
+        executed = [s / (self.executed_gflop / r) for s, r in self.rounds]
+        in_h, in_w = feature_input_size(self.frame_size, PATCH)
+        return (
+            f"| {self.backbone} | {self.frame_size[0]}x{self.frame_size[1]} | {in_h}x{in_w} | {self.batch} | "
+            f"{self.label} | {seconds * 1e3:.1f} | {1 / seconds:.1f} | {self.network_gflop:.2f} | "
+            f"{self.executed_gflop:.2f} | {self.executed_gflop / seconds:.0f} | {rate:.0f} | "
+            f"{float(np.median(network)):.2f} | {float(np.median(executed)):.2f} | {min(network):.2f}–{max(network):.2f} |"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--batch-size", type=int, default=8, help="frames per forward pass (the stage's default)")
+    parser.add_argument("--batch-size", type=int, nargs="+", default=[0],
+                        help="frames per forward pass, one set of rows each (0: the stage's default for each backbone)")
+    parser.add_argument("--precisions", nargs="+", choices=PRECISIONS, default=list(PRECISIONS),
+                        help="only these precisions (default: all)")
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions; the best is reported")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="time each row this many times, each between its own two matmuls; the medians "
+                             "are reported, with the range of the ratio to the bound")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="wall time, or CPU time (sets one thread)")
     parser.add_argument("--cases", nargs="*", default=None, metavar="BACKBONE:HxW",
@@ -160,27 +204,21 @@ def main() -> None:
 
     load_before = os.getloadavg()[0]
     print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch_size}, "
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {args.batch_size if any(args.batch_size) else 'per backbone'}, "
         f"best of {args.repeats}, {args.clock} clock\n"
     )
-    print(
-        "| backbone | frame | input | precision | ms/frame | frames/s | network GFLOP | executed GFLOP | GFLOP/s "
-        "| matmul GFLOP/s | × bound (network) | × bound (executed) |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    accuracy, weights_note, compile_notes = [], {}, []
+    accuracy, weights_note, compile_notes, rows = [], {}, [], []
     cases = [(n, hw) for n, hw in CASES if args.cases is None or f"{n}:{hw[0]}x{hw[1]}" in args.cases]
-    for name, size in cases:
-        frames = test_frames(size, args.batch_size)
-        in_h, in_w = feature_input_size(size, PATCH)
+    for (name, size), batch_size in itertools.product(cases, args.batch_size):
+        config = FeatureConfig(backbone=name, batch_size=batch_size or None)
+        frames = test_frames(size, config.frames_per_batch(size))
         features = {}
-        for precision in PRECISIONS:
+        for precision in args.precisions:
             backbone, real = backbone_for_timing(name, precision)
             weights_note[name] = "official" if real else "random (timing only)"
             plain = functools.partial(extract_patch_features, backbone, frames, PATCH)
             executed = count_flops(plain) / len(frames) / 1e9  # compile changes the kernels, not the arithmetic
             network = network_flops(backbone, frames) / len(frames) / 1e9
-            matmul_dtype = torch.float32 if precision == "fp32" else torch.bfloat16
             variants = [(precision, backbone)]
             if args.compile:
                 variants.append((f"{precision} + compile", compile_backbone(backbone, len(frames))))
@@ -190,23 +228,28 @@ def main() -> None:
                     start = time.perf_counter()
                     extract()
                     compile_notes.append(f"{name} {size[0]}x{size[1]} {label}: compiled in {time.perf_counter() - start:.0f} s")
-                rate_before = matmul_gflops(matmul_dtype, args.repeats, args.clock)
-                seconds = best_seconds(extract, args.repeats, args.clock) / len(frames)
-                # The bound is the faster of the matmuls just before and just after: one sample can
-                # catch a slow moment of the shared CPU, which would flatter the row.
-                rate = max(rate_before, matmul_gflops(matmul_dtype, args.repeats, args.clock))
-                ms = seconds * 1e3
-                print(
-                    f"| {name} | {size[0]}x{size[1]} | {in_h}x{in_w} | {label} | {ms:.1f} | {1 / seconds:.1f} | "
-                    f"{network:.2f} | {executed:.2f} | {executed / seconds:.0f} | {rate:.0f} | "
-                    f"{ms / (network / rate * 1e3):.2f} | {ms / (executed / rate * 1e3):.2f} |"
-                )
+                rows.append(TimedRow(name, size, len(frames), label, extract, network, executed,
+                                     torch.float32 if precision == "fp32" else torch.bfloat16))
             features[precision] = plain()
-        if size == (240, 320):
-            for precision in PRECISIONS[1:]:
+        if size == (240, 320) and batch_size == args.batch_size[0] and "fp32" in features:
+            for precision in [p for p in features if p != "fp32"]:
                 accuracy.append(accuracy_row(features["fp32"], features[precision], name, size, precision))
+    # Rounds go over the whole table, so a slow spell of the shared CPU lands on every row alike.
+    for _ in range(args.rounds):
+        for row in rows:
+            rate_before = matmul_gflops(row.matmul_dtype, args.repeats, args.clock)
+            seconds = best_seconds(row.extract, args.repeats, args.clock) / row.batch
+            # The bound is the faster of the matmuls just before and just after: one sample can
+            # catch a slow moment of the shared CPU, which would flatter the row.
+            row.rounds.append((seconds, max(rate_before, matmul_gflops(row.matmul_dtype, args.repeats, args.clock))))
+    print(
+        "| backbone | frame | input | batch | precision | ms/frame | frames/s | network GFLOP | executed GFLOP | GFLOP/s "
+        "| matmul GFLOP/s | × bound (network) | × bound (executed) | × bound (network), range over rounds |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(row.markdown() for row in rows))
     alike = load_backbone("alike-n")
-    frames = test_frames((240, 320), args.batch_size)
+    frames = test_frames((240, 320), FeatureConfig(batch_size=args.batch_size[0] or None).frames_per_batch((240, 320)))
     images = frames_to_input(frames, PATCH)
     with torch.inference_mode():
         full = best_seconds(lambda: alike.module(images), args.repeats, args.clock) / len(frames)

@@ -2,9 +2,10 @@
 
 Writes ``03_features/{seq}.zarr``: one root array ``[N, H', W', C]`` float16, one frame per chunk,
 on the patch grid of ``ggd_flow.features.grid`` (frames resized to multiples of
-``features.patch_size``). Frames are streamed in batches of ``features.batch_size``. Attributes
-record the backbone, its weights' sha256, input and frame sizes, the grid, the normalisation and
-the precision (fp32 or a bfloat16 mode) and whether torch.compile ran it. See docs/features.md.
+``features.patch_size``). Frames are streamed in batches of ``features.batch_size`` (null: a
+default for the backbone and frame size). Attributes record the backbone, its weights' sha256,
+input and frame sizes, the grid, the normalisation, the precision (fp32 or a bfloat16 mode),
+whether torch.compile ran it and the batch size. See docs/features.md.
 """
 
 from __future__ import annotations
@@ -33,8 +34,9 @@ def run(ctx: StepContext) -> dict:
         )
     count, height, width = frames.shape[:3]
     backbone = load_backbone(config.backbone, config.weights, config.device, precision=config.precision)
+    batch_size = config.frames_per_batch((height, width))
     if config.compile:
-        backbone = compile_backbone(backbone, config.batch_size)
+        backbone = compile_backbone(backbone, batch_size)
     grid = patch_grid_shape((height, width), config.patch_size)
     attrs = {
         "backbone": backbone.name,
@@ -48,12 +50,13 @@ def run(ctx: StepContext) -> dict:
         "precision": config.precision,
         "device": config.device,
         "compiled": config.compile,
+        "batch_size": batch_size,
     }
     out = create_zarr_array(ctx.output_path("features"), None, (count, *grid, backbone.feature_dim), "float16", attrs)
-    starts = range(0, count, config.batch_size)
-    for start in ctx.progress(starts, total=len(starts), desc=f"batches of {config.batch_size} frames"):
+    starts = range(0, count, batch_size)
+    for start in ctx.progress(starts, total=len(starts), desc=f"batches of {batch_size} frames"):
         ctx.current_frame = start  # a failure is reported at the batch's first frame, not its batch index
-        stop = min(start + config.batch_size, count)
+        stop = min(start + batch_size, count)
         features = extract_patch_features(backbone, frames[start:stop], config.patch_size)
         out[start:stop] = features.astype(np.float16)
     return {"frames": int(count), "feature_dim": backbone.feature_dim}

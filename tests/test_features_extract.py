@@ -48,10 +48,21 @@ def test_catalog_defaults_parse_and_are_the_offline_backbone():
     assert config.backbone == "alike-n" and config.weights is None
 
 
+def test_null_batch_size_is_the_backbones_default():
+    assert FeatureConfig().frames_per_batch((240, 320)) == 8  # alike-n: memory-bound, larger batches leave the cache
+    vits = FeatureConfig(backbone="dinov2_vits14")
+    assert vits.frames_per_batch((224, 294)) == vits.frames_per_batch((240, 320)) == 16  # 337 and 375 tokens
+    assert vits.frames_per_batch((384, 512)) == 6  # 973 tokens
+    assert FeatureConfig(backbone="dinov2_vitb14").frames_per_batch((240, 320)) == 8  # twice as wide
+    assert vits.frames_per_batch((1400, 1400)) == 1  # 10,001 tokens: never zero
+    assert FeatureConfig(backbone="dinov2_vits14", batch_size=4).frames_per_batch((384, 512)) == 4
+
+
 @pytest.mark.parametrize(
     "override, match",
     [({"backbone": "resnet50"}, "features.backbone"), ({"device": "tpu"}, "features.device"),
-     ({"batch_size": 0}, "features.batch_size"), ({"colour": 1}, r"\['colour'\] in params.features"),
+     ({"batch_size": 0}, "features.batch_size"), ({"batch_size": 2.5}, "features.batch_size"),
+     ({"batch_size": "8"}, "features.batch_size"), ({"colour": 1}, r"\['colour'\] in params.features"),
      ({"backbone": "dinov2_vits14", "patch_size": 16}, "features.patch_size"),
      ({"precision": "fp16"}, "features.precision"), ({"autocast_bf16": True}, r"\['autocast_bf16'\] in params.features"),
      ({"compile": "yes"}, "features.compile")],
@@ -222,7 +233,7 @@ def test_stage_writes_float16_frame_chunks_with_attributes(tmp_path):
     assert attrs["backbone"] == "alike-n" and attrs["weights_sha256"] == sha256_of_file(SHIPPED_WEIGHTS_DIR / "alike-n.pth")
     assert attrs["input_size"] == [56, 70] and attrs["patch_grid"] == [4, 5] and attrs["frame_size"] == [56, 75]
     assert attrs["patch_size"] == 14 and attrs["precision"] == "fp32" and "L2" in attrs["normalisation"]["output"]
-    assert attrs["compiled"] is False
+    assert attrs["compiled"] is False and attrs["batch_size"] == 2
     expected = extract_patch_features(load_backbone("alike-n"), frames, 14)
     assert np.abs(out[:].astype(np.float32) - expected).max() < 2e-3  # float16 rounding of unit vectors
 

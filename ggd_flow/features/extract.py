@@ -55,8 +55,9 @@ class FeatureConfig:
     """Path to the network's checkpoint; None: the shipped file (ALIKE-n) or the torch hub cache (DINOv2)."""
     patch_size: int = 14
     """Stride of the patch grid in resized-image pixels (DINOv2 requires its own, 14)."""
-    batch_size: int = 8
-    """Frames per forward pass; memory grows linearly with it."""
+    batch_size: int | None = None
+    """Frames per forward pass (memory grows linearly with it); None: :func:`default_batch_size`,
+    which depends on the backbone and the input size (8 for ALIKE; 16 frames at 240x320 for ViT-S/14)."""
     threads: int = 0
     """Torch CPU threads; 0 uses what the engine gives the worker."""
     precision: str = "fp32"
@@ -84,14 +85,42 @@ class FeatureConfig:
         if config.device not in ("cpu", "cuda"):
             raise CatalogError(f"features.device is '{config.device}'; use cpu or cuda")
         for name in ("patch_size", "batch_size"):
-            if int(getattr(config, name)) < 1:
-                raise CatalogError(f"features.{name} must be a positive integer, got {getattr(config, name)!r}")
+            value = getattr(config, name)
+            if value is None and name == "batch_size":
+                continue
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise CatalogError(f"features.{name} must be a positive integer, got {value!r}")
         if config.backbone in DINOV2_MODELS and config.patch_size != DINOV2_MODELS[config.backbone][0].patch_size:
             raise CatalogError(
                 f"features.patch_size is {config.patch_size} but {config.backbone} has "
                 f"{DINOV2_MODELS[config.backbone][0].patch_size}-pixel patches; set features.patch_size to that"
             )
         return config
+
+    def frames_per_batch(self, frame_size: tuple[int, int]) -> int:
+        """``batch_size``, or :func:`default_batch_size` for frames of ``frame_size`` (H, W) when it is None."""
+        if self.batch_size is not None:
+            return self.batch_size
+        return default_batch_size(self.backbone, feature_input_size(frame_size, self.patch_size), self.patch_size)
+
+
+DINOV2_BATCH_ELEMENTS = 2_400_000
+"""Size of a DINOv2 batch's residual stream, frames x tokens x width, when ``features.batch_size``
+is null. Measured here (docs/features.md, "Batch size"): ViT-S/14 at 224x294 (337 tokens) runs
+4-9 % faster in bf16 with 16 frames than with 8; at 384x512 (973 tokens) 4-8 frames are equal and
+16 are 20-25 % slower (12: 4 % compiled, 25 % eager); ViT-B/14 at 240x320 is 2-5 % slower with 16 frames than with 8.
+Larger matrix products help until a batch's activations leave the cache."""
+
+
+def default_batch_size(backbone: str, input_size: tuple[int, int], patch_size: int) -> int:
+    """Frames per forward pass when ``features.batch_size`` is null. DINOv2: as many frames as fit
+    :data:`DINOV2_BATCH_ELEMENTS`, at most 16 (ViT-S/14: 16 at 224x294 and 240x320, 6 at
+    384x512; ViT-B/14: 8 at 240x320). ALIKE: 8, as its full-resolution layers are memory-bound
+    and slow down once a batch leaves the cache (16 frames: up to 15 % slower at 240x320)."""
+    if backbone not in DINOV2_MODELS:
+        return 8
+    tokens = (input_size[0] // patch_size) * (input_size[1] // patch_size) + 1
+    return max(1, min(16, DINOV2_BATCH_ELEMENTS // (tokens * DINOV2_MODELS[backbone][0].embed_dim)))
 
 
 @dataclass
@@ -125,17 +154,10 @@ class Backbone:
 
     def patch_features(self, images: torch.Tensor, patch_size: int) -> torch.Tensor:
         """``images [B, 3, H, W]`` RGB in [0, 1] (H, W multiples of ``patch_size``) -> ``[B, C, H/p, W/p]``."""
-        if self.is_dinov2:
-            mean = torch.tensor(IMAGENET_MEAN, device=images.device).view(1, 3, 1, 1)
-            std = torch.tensor(IMAGENET_STD, device=images.device).view(1, 3, 1, 1)
-            images = (images - mean) / std
-        if self.precision == "bf16":
-            images = images.to(torch.bfloat16)  # after the normalisation, which float32 keeps exact
         if self.compiled_forward is None:
             return self.network_forward(images, patch_size)
         count = len(images)
         assert count <= self.compiled_batch, f"batch of {count} frames, compiled for {self.compiled_batch}"
-        padding = images[-1:].expand(self.compiled_batch - count, *images.shape[1:])
         import torch._inductor.config as inductor_config  # not loaded by `import torch`
 
         try:
@@ -143,7 +165,9 @@ class Backbone:
             # is read when the graph compiles, on the first call.
             with inductor_config.patch(freezing=True):
                 # One memory layout for every batch: a stride change would recompile.
-                batch = torch.cat([images, padding]).contiguous()
+                if count < self.compiled_batch:
+                    images = torch.cat([images, images[-1:].expand(self.compiled_batch - count, *images.shape[1:])])
+                batch = images.contiguous()
                 features = self.compiled_forward(batch, patch_size)
         except Exception as error:  # inductor raises many types (no compiler, failed build)
             raise CatalogError(
@@ -153,10 +177,16 @@ class Backbone:
         return features[:count]
 
     def network_forward(self, images: torch.Tensor, patch_size: int) -> torch.Tensor:
-        """The network alone: ``images [B, 3, H, W]`` as prepared by :meth:`patch_features` -> ``[B, C, H/p, W/p]``."""
+        """The input normalisation and the network: ``images [B, 3, H, W]`` float32 RGB in [0, 1]
+        -> ``[B, C, H/p, W/p]``. Under ``torch.compile`` the normalisation and the cast fuse into
+        one pass over the batch."""
         if self.is_dinov2:
-            return self.module(images)
-        return self.module.patch_descriptors(images, patch_size)
+            mean = torch.tensor(IMAGENET_MEAN, device=images.device).view(1, 3, 1, 1)
+            std = torch.tensor(IMAGENET_STD, device=images.device).view(1, 3, 1, 1)
+            images = (images - mean) / std
+        if self.precision == "bf16":
+            images = images.to(torch.bfloat16)  # after the normalisation, which float32 keeps exact
+        return self.module(images) if self.is_dinov2 else self.module.patch_descriptors(images, patch_size)
 
 
 def compile_backbone(backbone: Backbone, batch_size: int) -> Backbone:
