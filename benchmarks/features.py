@@ -16,7 +16,8 @@ the executed ones (ALIKE's pooled fast path skips what the patch grid throws awa
 ``--rounds K`` the whole table is timed K times over, each row between its own two matmuls, so a
 slow spell of the shared CPU (which moves single measurements by 5-10 %) lands on every row alike;
 the table gives the medians and the range of the network ratio over the rounds. The table is
-printed once every round has run. ``--batch-size 8 16`` gives each case a set of rows per batch size. With
+printed once every round has run. ``--batch-size 8 16`` gives each case a set of rows per batch
+size. With
 ``--compile`` each precision gets a second row under ``torch.compile`` (``features.compile``;
 the compile time is printed, not counted). Then the accuracy cost of both bfloat16 modes against
 fp32.
@@ -189,8 +190,8 @@ def main() -> None:
                         help="only these precisions (default: all)")
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions; the best is reported")
     parser.add_argument("--rounds", type=int, default=1,
-                        help="time each row this many times, each between its own two matmuls; the medians "
-                             "are reported, with the range of the ratio to the bound")
+                        help="time the whole table this many times over, each row between its own two matmuls; "
+                             "the medians are reported, with the range of the ratio to the bound")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="wall time, or CPU time (sets one thread)")
     parser.add_argument("--cases", nargs="*", default=None, metavar="BACKBONE:HxW",
