@@ -101,25 +101,25 @@ class FeatureConfig:
         """``batch_size``, or :func:`default_batch_size` for frames of ``frame_size`` (H, W) when it is None."""
         if self.batch_size is not None:
             return self.batch_size
-        return default_batch_size(self.backbone, feature_input_size(frame_size, self.patch_size), self.patch_size)
+        return default_batch_size(self.backbone, patch_grid_shape(frame_size, self.patch_size))
 
 
 DINOV2_BATCH_ELEMENTS = 2_400_000
 """Size of a DINOv2 batch's residual stream, frames x tokens x width, when ``features.batch_size``
 is null. Measured here (docs/features.md, "Batch size"): ViT-S/14 at 224x294 (337 tokens) runs
 4-9 % faster in bf16 with 16 frames than with 8; at 384x512 (973 tokens) 4-8 frames are equal and
-16 are 20-25 % slower (12: 4 % compiled, 25 % eager); ViT-B/14 at 240x320 is 2-5 % slower with 16 frames than with 8.
-Larger matrix products help until a batch's activations leave the cache."""
+16 are 20-25 % slower (12: 4 % compiled, 25 % eager); ViT-B/14 at 240x320 is 2-5 % slower with 16
+frames than with 8. Larger matrix products help until a batch's activations leave the cache."""
 
 
-def default_batch_size(backbone: str, input_size: tuple[int, int], patch_size: int) -> int:
+def default_batch_size(backbone: str, patch_grid: tuple[int, int]) -> int:
     """Frames per forward pass when ``features.batch_size`` is null. DINOv2: as many frames as fit
     :data:`DINOV2_BATCH_ELEMENTS`, at most 16 (ViT-S/14: 16 at 224x294 and 240x320, 6 at
     384x512; ViT-B/14: 8 at 240x320). ALIKE: 8, as its full-resolution layers are memory-bound
     and slow down once a batch leaves the cache (16 frames: up to 15 % slower at 240x320)."""
     if backbone not in DINOV2_MODELS:
         return 8
-    tokens = (input_size[0] // patch_size) * (input_size[1] // patch_size) + 1
+    tokens = patch_grid[0] * patch_grid[1] + 1  # the patches and the class token
     return max(1, min(16, DINOV2_BATCH_ELEMENTS // (tokens * DINOV2_MODELS[backbone][0].embed_dim)))
 
 
