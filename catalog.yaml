@@ -35,6 +35,9 @@ datasets:
   masks:         {type: zarr,           filepath: "04_masks/{seq}.zarr"}
   mask_metrics:  {type: parquet,        filepath: "07_eval/masks/{seq}.parquet"}
   trajectory:    {type: tum_trajectory, filepath: "05_tracking/{seq}/trajectory.txt"}
+  keyframes:     {type: parquet,        filepath: "05_tracking/{seq}/keyframes.parquet"}
+  keyframe_depth: {type: zarr,          filepath: "05_tracking/{seq}/keyframe_depth.zarr"}
+  tracking_log:  {type: parquet,        filepath: "05_tracking/{seq}/optimisation_log.parquet"}
   gaussians:     {type: ply,            filepath: "06_map/{seq}/gaussians.ply"}
   renders:       {type: zarr,           filepath: "06_map/{seq}/renders.zarr"}
   metrics:       {type: parquet,        filepath: "07_eval/{seq}.parquet"}
@@ -126,11 +129,43 @@ params:
   masks:
     model: shipped           # shipped (ggd_flow/motion/weights/gmm_<backbone>.pt) | trained (data/models/gmm/<backbone>.pt, runs gmm_train)
     dilation_radius: 2       # disk radius (pixels) for dilating the Otsu mask
-  tracking:
-    lambda_depth: 0.1        # mono-depth prior weight
-    lambda_smooth: 0.01      # pose smoothness weight
+  tracking:                  # masked dense bundle adjustment (ggd_flow.tracking.config.TrackingConfig, docs/tracking.md)
+    masks: gmm               # dynamic mask M: gmm (masks stage) | gt (ground truth) | none
+    static_weight: mask      # S from M: mask (S = 1 - M, the paper's) | prob (S = 1 - prob, soft; gmm only)
+    static_floor: 0.0        # lowest static weight (0: masked pixels contribute nothing)
+    depth_prior: none        # D_est: none | gt (the sequence's depth) | external (tracking.depth_prior_path)
+    depth_prior_path: null   # external: a zarr [N, H, W] metres or a folder of TUM depth PNGs; {seq} is replaced
+    lambda_depth: 0.1        # lambda_d of the prior term lambda_d sum S (d - 1/D_est)^2 (inverse depth, 1/m)
+    lambda_smooth: 0.01      # lambda_s of the smoothness term ||log(T_{k-1}^-1 T_k)||^2
+    grid_stride: 8           # pixels between depth samples (DROID's 1/8 grid: 40x30 at 320x240)
+    flow_preset: medium      # DIS preset of the correspondences
+    flow_finest_scale: 1     # DIS finest level (null: the preset's)
+    consistency_sigma: 0.3   # forward-backward consistency scale (px): confidence 1 / (1 + (err/sigma)^2)
+    huber: 1.5               # Huber threshold of the reprojection residual (px)
+    motion_threshold: 5.0    # new keyframe when the mean static flow since the last one exceeds this (px at the frames' size)
+    keyframe_every: 9        # a keyframe forced after this many frames (WildGS-SLAM: 9)
+    warmup_keyframes: 5      # keyframes before the first joint optimisation (DROID: 8)
+    warmup_iterations: 15    # its Gauss-Newton iterations
+    window: 25               # frontend sliding window, keyframes (DROID: 25)
+    fixed_in_window: 2       # oldest poses of a full window held fixed (gauge and scale)
+    temporal_radius: 3       # links to this many previous keyframes, both ways (DROID: 2-3)
+    frontend_iterations: 4   # Gauss-Newton iterations per new keyframe
+    backend_iterations: 12   # final global optimisation over all keyframes
+    proximity_edges: 3       # backend: extra edges per keyframe to older overlapping keyframes
+    proximity_max_flow: 40.0 # backend: their mean induced flow must stay below this (px)
+    frontend_damping: 1.0e-4 # lm, frontend (DROID 1e-4): reduced diagonal += ep + lm * diag
+    frontend_epsilon: 0.1    # ep, frontend (DROID 0.1)
+    backend_damping: 1.0e-5  # lm, backend (DROID 1e-5)
+    backend_epsilon: 0.01    # ep, backend (DROID 1e-2)
+    min_depth: 0.25          # points nearer than this (normalised scale) are dropped (DROID 0.25)
+    refine_iterations: 5     # motion-only Gauss-Newton iterations per non-keyframe
+    device: cpu              # cpu | cuda
+    threads: 1               # torch threads of the solver (one is fastest on these small systems, docs/tracking.md)
   mapping:
     init_opacity: 0.5        # opacity of a newly inserted Gaussian
     knn_k: 10                # static neighbours used to fill occluded pixels
     t_max: 0.1               # T_max of the uncertainty prior loss
     lambda_d: 0.5            # weight of the depth term in L_3DGS
+  evaluate:
+    align: sim3              # Umeyama alignment before ATE: sim3 (monocular: the scale is arbitrary) | se3 | none
+    max_time_difference: 0.01  # seconds; evo's default for matching estimate and ground-truth timestamps

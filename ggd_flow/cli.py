@@ -1,4 +1,4 @@
-"""The ``ggd-flow`` command line: run, status, show, list, toy, masks-report.
+"""The ``ggd-flow`` command line: run, status, show, list, toy, masks-report, ate, composite.
 
 Only light modules are imported at start-up so that ``status`` and a no-op ``run`` stay fast;
 stages import torch and friends when they actually run.
@@ -70,9 +70,26 @@ def build_parser() -> argparse.ArgumentParser:
     toy.add_argument("--size", default="240x320", metavar="HxW")
     toy.add_argument("--movers", type=int, default=2)
 
+    composite = commands.add_parser("composite", help="paste moving DAVIS objects onto a static TUM-layout sequence (frames + masks)")
+    _common(composite, suppress=True)
+    composite.add_argument("out_dir")
+    composite.add_argument("--background", required=True, metavar="DIR", help="TUM-layout sequence with a camera.yaml")
+    composite.add_argument("--davis", required=True, metavar="DIR", help="DAVIS 2016 root (holding JPEGImages/ and Annotations/)")
+    composite.add_argument("--objects", type=int, metavar="N", help="number of objects (default 1)")
+    composite.add_argument("--coverage", type=float, metavar="F", help="target mean fraction of the frame they cover (default 0.12)")
+    composite.add_argument("--seed", type=int, metavar="S", help="random seed (default 0)")
+    composite.add_argument("--sequences", metavar="A,B,...", help="DAVIS sequences to take objects from (default breakdance,dog)")
+
     masks_report = commands.add_parser("masks-report", help="J and F of the motion masks per sequence (from mask_eval)")
     _common(masks_report, suppress=True)
     masks_report.add_argument("--seq", action="append", metavar="NAME")
+
+    ate = commands.add_parser("ate", help="absolute trajectory error of a TUM trajectory against ground truth (like evo_ape), JSON in metres")
+    ate.add_argument("reference", metavar="GT.txt", help="ground-truth TUM trajectory (timestamp tx ty tz qx qy qz qw)")
+    ate.add_argument("estimate", metavar="EST.txt", help="estimated TUM trajectory")
+    ate.add_argument("--align", choices=("se3", "sim3", "none"), default="sim3",
+                     help="Umeyama alignment of the estimate: sim3 (default: monocular scale is arbitrary), se3, none")
+    ate.add_argument("--max-diff", type=float, default=0.01, metavar="SECONDS", help="largest timestamp difference of a matched pair (evo's default)")
     return parser
 
 
@@ -193,6 +210,24 @@ def cmd_toy(args) -> int:
     return 0
 
 
+def cmd_composite(args) -> int:
+    from ggd_flow.io.composite import CompositeConfig, read_stamp, write_composite_sequence
+
+    options = {"objects": args.objects, "coverage": args.coverage, "seed": args.seed,
+               "sequences": tuple(s.strip() for s in args.sequences.split(",") if s.strip()) if args.sequences is not None else None}
+    config = CompositeConfig(**{key: value for key, value in options.items() if value is not None})
+    out = write_composite_sequence(Path(args.out_dir), Path(args.background), Path(args.davis), config)
+    stamp = read_stamp(out)
+    for i, obj in enumerate(stamp["objects"]):
+        frames = ", ".join(f"{first}..{last}" for first, last in obj["davis_frames"])
+        print(f"object {i}: DAVIS '{obj['sequence']}' frames {frames}, scale {obj['scale']:.2f}, "
+              f"drift {obj['drift_px'][0]:+.0f},{obj['drift_px'][1]:+.0f} px")
+    low, high = stamp["coverage_range"]
+    print(f"wrote {stamp['frames']} frames and masks to {out}; mean mask coverage {stamp['mean_coverage']:.3f} "
+          f"(target {config.coverage:g}, per frame {low:.3f}..{high:.3f})")
+    return 0
+
+
 def cmd_masks_report(args) -> int:
     from ggd_flow.metrics.masks import summarise_mask_metrics
 
@@ -208,7 +243,27 @@ def cmd_masks_report(args) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "status": cmd_status, "list": cmd_list, "show": cmd_show, "toy": cmd_toy, "masks-report": cmd_masks_report}
+def cmd_ate(args) -> int:
+    from ggd_flow.errors import InputDataError
+    from ggd_flow.geometry import pose_from_tum
+    from ggd_flow.io.tum import parse_trajectory_file
+    from ggd_flow.metrics.trajectory import evaluate_trajectory
+
+    trajectories = []
+    for path in (Path(args.reference), Path(args.estimate)):
+        if not path.is_file():
+            raise InputDataError(f"trajectory file {path} does not exist or is not a file; give a TUM trajectory 'timestamp tx ty tz qx qy qz qw'")
+        timestamps, rows = parse_trajectory_file(path)
+        trajectories.append((timestamps, pose_from_tum(rows)))
+    result = evaluate_trajectory(
+        *trajectories, args.align, args.max_diff, reference_name=args.reference, estimate_name=args.estimate
+    )
+    print(json.dumps({key: result[key] for key in ("rmse", "mean", "median", "std", "min", "max", "pairs", "align", "scale")}))
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "status": cmd_status, "list": cmd_list, "show": cmd_show, "toy": cmd_toy, "masks-report": cmd_masks_report,
+            "ate": cmd_ate, "composite": cmd_composite}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -91,6 +91,8 @@ class _ArtifactWriter:
                 "source_path": str(source.path),
                 "camera": camera.name,
                 "distortion": list(camera.distortion),
+                # Distorted cameras are undistorted into the largest view with data at every pixel.
+                "undistortion": "cropped to the valid region (OpenCV alpha=0)" if camera.has_distortion else "none needed",
             },
         )
         self.depth = self.masks = None
@@ -217,7 +219,7 @@ def run(ctx: StepContext) -> dict:
 
 STAGE = Stage(
     name="ingest",
-    version="1",
+    version="2",
     outputs=("frames", "frames_index", "gt_poses", "gt_depth", "gt_masks"),
     optional_outputs=("gt_poses", "gt_depth", "gt_masks"),
     params=("ingest",),

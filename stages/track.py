@@ -1,11 +1,99 @@
-"""Tracking: DROID-style dense bundle adjustment with dynamic pixels weighted out (not implemented yet)."""
+"""Stage ``track``: camera poses by masked dense bundle adjustment (docs/tracking.md).
 
-from ggd_flow.engine.stage import placeholder_stage
+Writes, per sequence, under ``05_tracking/{seq}/``:
 
-STAGE = placeholder_stage(
-    "track",
-    inputs=("frames", "masks"),
-    outputs=("trajectory",),
+* ``trajectory.txt``: TUM format, one camera-to-world pose per frame of ``frames.zarr``;
+* ``keyframes.parquet``: ``keyframe, index, timestamp, tx ty tz qx qy qz qw, mean_residual_px``;
+* ``keyframe_depth.zarr``: ``inverse_depth`` and ``confidence`` ``[K, Hg, Wg]`` float32 on the solver's
+  grid, ``grid_pixels`` ``[Hg, Wg, 2]``; attrs grid stride, intrinsics, scale (metric or normalised);
+* ``optimisation_log.parquet``: one row per Gauss-Newton iteration (phase, keyframes, cost, edges, time).
+"""
+
+from __future__ import annotations
+
+from ggd_flow.engine.stage import InputRef, Stage, StepContext
+
+
+def mask_inputs(ctx: StepContext) -> list[InputRef]:
+    """The masks stage is an input only when tracking uses its masks."""
+    return [InputRef("masks", ctx.seq)] if ctx.param("tracking.masks") == "gmm" else []
+
+
+def run(ctx: StepContext) -> dict:
+    import numpy as np
+    import pandas as pd
+    import torch
+
+    from ggd_flow.engine.datasets import create_zarr_array
+    from ggd_flow.errors import InputDataError
+    from ggd_flow.geometry import intrinsics_from_attrs, pose_to_tum
+    from ggd_flow.tracking.config import TrackingConfig
+    from ggd_flow.tracking.inputs import prior_depth_frames, static_weight_frames
+    from ggd_flow.tracking.tracker import track_sequence
+
+    config = TrackingConfig.from_params(dict(ctx.param("tracking")))
+    torch.set_num_threads(max(1, min(config.threads, ctx.torch_threads or config.threads)))
+    frames = ctx.load("frames")  # [N, H, W, 3] uint8, lazy
+    index = ctx.load("frames_index")
+    count, height, width = frames.shape[:3]
+    if len(index) != count:
+        raise InputDataError(f"{ctx.input_path('frames_index')} has {len(index)} rows for {count} frames; re-run ingest")
+    intrinsics = intrinsics_from_attrs(dict(frames.attrs))
+
+    def sources(name: str):
+        return ctx.load(name) if ctx.has_input(name) else None
+
+    statics = static_weight_frames(config, ctx.seq, (count, height, width), sources("masks") if config.masks == "gmm" else None,
+                                   sources("gt_masks"))
+    priors = prior_depth_frames(config, ctx.seq, (count, height, width), sources("gt_depth"), index["source_file"].tolist())
+    result = track_sequence(
+        config, (frames[i] for i in ctx.progress(range(count), total=count)), statics, intrinsics, (height, width), priors
+    )
+
+    ctx.save("trajectory", (index["timestamp"].to_numpy(), result.poses))
+    keyframe_rows = pose_to_tum(result.poses[result.keyframe_frames])
+    ctx.save("keyframes", pd.DataFrame({
+        "keyframe": np.arange(len(result.keyframe_frames)),
+        "index": result.keyframe_frames,
+        "timestamp": index["timestamp"].to_numpy()[result.keyframe_frames],
+        **{name: keyframe_rows[:, k] for k, name in enumerate(("tx", "ty", "tz", "qx", "qy", "qz", "qw"))},
+        "mean_residual_px": result.keyframe_residual,
+    }))
+    depth_path = ctx.output_path("keyframe_depth")
+    rows, cols = result.grid_pixels.shape[:2]
+    attrs = {
+        "grid_stride": config.grid_stride,
+        "intrinsics": intrinsics.tolist(),
+        "frame_size": [height, width],
+        "scale": "metric (metres, from the depth prior)" if result.metric_scale else "normalised (mean inverse depth 1 over the first keyframes)",
+        "keyframe_frames": result.keyframe_frames.tolist(),
+    }
+    create_zarr_array(depth_path, "inverse_depth", (len(result.keyframe_frames), rows, cols), "float32",
+                      {"units": "1 / depth in the trajectory's units"})[:] = result.keyframe_inverse_depth
+    create_zarr_array(depth_path, "confidence", (len(result.keyframe_frames), rows, cols), "float32",
+                      {"meaning": "sum of the final robust weights of the observations of each grid pixel (0: unobserved)"})[:] = result.keyframe_confidence
+    create_zarr_array(depth_path, "grid_pixels", (rows, cols, 2), "float32", {"meaning": "pixel (u, v) of each depth sample"})[:] = result.grid_pixels
+    import zarr
+
+    zarr.open_group(str(depth_path), mode="a", zarr_format=3).attrs.update(attrs)
+    log_table = pd.DataFrame(result.log, columns=["phase", "keyframes", "window", "iteration", "cost", "accepted", "active_edges", "seconds"])
+    ctx.save("tracking_log", log_table)
+    return {
+        "frames": int(count),
+        "keyframes": int(len(result.keyframe_frames)),
+        "iterations": int(len(log_table)),
+        "warnings": len(result.warnings),
+    }
+
+
+STAGE = Stage(
+    name="track",
+    version="1",
+    inputs=("frames", "frames_index"),
+    optional_inputs=("gt_masks", "gt_depth"),
+    extra_inputs=mask_inputs,
+    outputs=("trajectory", "keyframes", "keyframe_depth", "tracking_log"),
     params=("tracking",),
-    description="camera trajectory (TUM format) from frames and motion masks",
+    run=run,
+    description="camera trajectory by masked dense bundle adjustment over keyframes",
 )

@@ -16,7 +16,7 @@ from ggd_flow.engine.catalog import load_catalog
 from ggd_flow.engine.parallel import run_sequential
 from ggd_flow.engine.runner import Pipeline, StepFailed
 from ggd_flow.errors import CatalogError
-from ggd_flow.geometry import pose_from_tum, rotation_to_quat
+from ggd_flow.geometry import pose_from_tum, rotation_to_quat, scale_intrinsics
 from stages.ingest import STAGE
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,11 +88,15 @@ def test_tum_folder_ingests_frames_depth_masks_and_poses(tmp_path):
     attrs = dict(frames.attrs)
     assert attrs["size"] == [24, 32] and attrs["original_size"] == [48, 64] and attrs["source"] == "tum"
     assert attrs["distortion"] == [0.05, -0.02, 0.001, 0.0005, 0.0]
-    np.testing.assert_allclose(attrs["intrinsics"], [[30.0, 0, 15.6], [0, 30.5, 11.35], [0, 0, 1]])
+    # The undistorted view is cropped to where every pixel has data (alpha = 0), so K is the crop's.
+    crop_k = cv2.getOptimalNewCameraMatrix(
+        np.array([[60.0, 0, 31.7], [0, 61.0, 23.2], [0, 0, 1]]), np.array([0.05, -0.02, 0.001, 0.0005, 0.0]), (64, 48), 0, (64, 48)
+    )[0]
+    np.testing.assert_allclose(attrs["intrinsics"], scale_intrinsics(crop_k, 0.5, 0.5))
 
     depth = zarr.open(str(out / "gt_depth.zarr"), mode="r")
     assert depth.shape == (6, 24, 32) and depth.dtype == np.float32
-    assert set(np.unique(depth[3])) <= {0.0, 4.0} and (depth[3] == 4.0).mean() > 0.8  # 0 only where undistortion leaves no source
+    assert set(np.unique(depth[3])) == {4.0}  # no pixel without a source: the undistorted view is cropped
     masks = zarr.open(str(out / "gt_masks.zarr"), mode="r")
     assert masks.shape == (6, 24, 32) and masks.dtype == np.bool_ and 0 < masks[0].sum() < masks.size / 6
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -59,12 +61,12 @@ def test_undistortion_moves_points_to_their_pinhole_projection():
     np.testing.assert_allclose(_centroid(stored), expected, atol=0.25)
 
 
-def _undistort_reference(image: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """Plain numpy undistortion: each output pixel samples (bilinearly) the input at its distorted position."""
+def _undistort_reference(image: np.ndarray, camera: CameraModel, out_k: np.ndarray) -> np.ndarray:
+    """Plain numpy undistortion: each output pixel (pinhole ``out_k``) samples (bilinearly) the input at its distorted position."""
     k1, k2, p1, p2, k3 = camera.distortion
     h, w = image.shape[:2]
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    x, y = (u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy
+    x, y = (u - out_k[0, 2]) / out_k[0, 0], (v - out_k[1, 2]) / out_k[1, 1]
     r2 = x * x + y * y
     radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
@@ -84,13 +86,26 @@ def test_undistortion_matches_numpy_reference():
     rng = np.random.default_rng(1)
     # A smooth random image, so that bilinear sampling differences stay small.
     image = cv2.GaussianBlur(rng.integers(0, 256, (480, 640, 3)).astype(np.uint8), (0, 0), 3)
-    ours = FrameRectifier(camera, (480, 640)).color(image).astype(np.float64)
-    reference, inside = _undistort_reference(image, camera)
+    rectifier = FrameRectifier(camera, (480, 640))
+    ours = rectifier.color(image).astype(np.float64)
+    reference, inside = _undistort_reference(image, camera, rectifier.intrinsics)
     inner = inside.copy()
     inner[:2] = inner[-2:] = False
     inner[:, :2] = inner[:, -2:] = False
     difference = np.abs(ours - reference)[inner]
     assert difference.mean() < 0.5 and difference.max() <= 2.0
+
+
+@pytest.mark.parametrize("name", ["freiburg1", "freiburg2"])
+def test_undistorted_frames_have_no_invalid_border(name):
+    """Every stored pixel has image data: the undistorted view is cropped to the valid region."""
+    camera = KNOWN_CAMERAS[name]
+    rectifier = FrameRectifier(camera, (240, 320))
+    stored = rectifier.color(np.full((480, 640, 3), 200, np.uint8))
+    assert stored.min() > 0, f"{int((stored == 0).any(axis=2).sum())} pixels without data"
+    assert not np.allclose(rectifier.undistorted_intrinsics, camera.intrinsics())  # the crop zooms in
+    no_distortion = FrameRectifier(dataclasses.replace(camera, distortion=(0.0,) * 5), (240, 320))
+    np.testing.assert_allclose(no_distortion.undistorted_intrinsics, camera.intrinsics())
 
 
 def test_nearest_never_invents_depth_or_mask_values():

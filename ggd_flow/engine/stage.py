@@ -107,6 +107,18 @@ class StepContext:
         self.input_path(name, seq)
         return self.catalog.dataset(name, self.seq if seq == "__same__" else seq).load()
 
+    def manifest(self, stage_name: str, seq: str | None = "__same__") -> dict | None:
+        """Another step's manifest (``wall_s``, ``peak_rss_mb``, ``counts``, ...); None if it has not run."""
+        import json
+
+        seq = self.seq if seq == "__same__" else seq
+        # Same layout as Pipeline.manifest_path.
+        path = self.catalog.data_dir / "manifests" / stage_name / f"{seq if seq is not None else '_global'}.json"
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+
     def param(self, dotted: str, default: Any = ...) -> Any:
         """``ctx.param("masks.dilation_radius")``; a missing key without default is a CatalogError."""
         from ggd_flow.engine.catalog import lookup

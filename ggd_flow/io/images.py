@@ -100,12 +100,20 @@ class FrameRectifier:
             raise CatalogError(f"ingest.resolution gives a {self.out_size} image; use at least 8 pixels per side")
         height, width = self.in_size
         self._maps = None
+        undistorted_k = camera.intrinsics()
         if camera.has_distortion:
-            # Remap tables for the original size with the same K: undistorted pixel -> distorted source pixel.
+            # The one rule for invalid pixels: undistort into the largest pinhole view in which every pixel
+            # has image data (OpenCV's alpha = 0), so no stage ever sees the black, curved borders that
+            # keeping the original K leaves.
+            distortion = np.asarray(camera.distortion, np.float64)
+            undistorted_k, _ = cv2.getOptimalNewCameraMatrix(camera.intrinsics(), distortion, (width, height), 0, (width, height))
+            # Remap tables for the original size: undistorted pixel -> distorted source pixel.
             self._maps = cv2.initUndistortRectifyMap(
-                camera.intrinsics(), np.asarray(camera.distortion, np.float64), None, camera.intrinsics(), (width, height), cv2.CV_32FC1
+                camera.intrinsics(), distortion, None, undistorted_k, (width, height), cv2.CV_32FC1
             )
-        self.intrinsics = scale_intrinsics(camera.intrinsics(), self.out_size[1] / width, self.out_size[0] / height)
+        self.undistorted_intrinsics = np.asarray(undistorted_k, np.float64)
+        """K ``[3, 3]`` of the undistorted images at the original size (the camera's K without distortion)."""
+        self.intrinsics = scale_intrinsics(self.undistorted_intrinsics, self.out_size[1] / width, self.out_size[0] / height)
         """K ``[3, 3]`` of the stored (undistorted, resized) images."""
 
     def _check(self, image: np.ndarray) -> None:

@@ -1,0 +1,72 @@
+"""Per-frame inputs of the tracker, chosen by its config: the static weight S and the depth prior.
+
+Arrays come in opened (lazy zarr arrays or anything indexable by frame); frames are read one at a time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from ggd_flow.errors import CatalogError, InputDataError
+from ggd_flow.tracking.config import TrackingConfig
+
+
+def _check_shape(array: Any, shape: tuple[int, int, int], what: str, seq: str) -> None:
+    if tuple(array.shape) != tuple(shape):
+        raise InputDataError(f"sequence '{seq}': {what} is {tuple(array.shape)} but the frames are {tuple(shape)}; re-run its stage")
+
+
+def static_weight_frames(
+    config: TrackingConfig,
+    seq: str,
+    shape: tuple[int, int, int],  # (N, H, W) of the frames
+    masks: Any | None,  # the masks stage's group (prob [N, H, W] float16, mask [N, H, W] bool), for masks: gmm
+    gt_masks: Any | None,  # [N, H, W] bool, for masks: gt
+) -> Iterator[np.ndarray]:
+    """S = 1 - M per frame, ``[H, W] float32`` in [0, 1] (``static_floor`` is applied by the tracker)."""
+    count, height, width = shape
+    if config.masks == "none":
+        for _ in range(count):
+            yield np.ones((height, width), np.float32)
+        return
+    if config.masks == "gt":
+        if gt_masks is None:
+            raise CatalogError(f"tracking.masks is gt but sequence '{seq}' has no ground-truth masks; use gmm or none")
+        _check_shape(gt_masks, shape, "gt_masks", seq)
+        for index in range(count):
+            yield (~np.asarray(gt_masks[index], bool)).astype(np.float32)
+        return
+    if masks is None:
+        raise InputDataError(f"sequence '{seq}' has no motion masks; run: ggd-flow run --stage masks --seq {seq}")
+    name = "prob" if config.static_weight == "prob" else "mask"
+    array = masks[name]
+    _check_shape(array, shape, f"masks/{name}", seq)
+    for index in range(count):
+        values = np.asarray(array[index])
+        yield (1.0 - values.astype(np.float32)) if name == "prob" else (~values.astype(bool)).astype(np.float32)
+
+
+def prior_depth_frames(
+    config: TrackingConfig,
+    seq: str,
+    shape: tuple[int, int, int],
+    gt_depth: Any | None,  # [N, H, W] float32 metres, for depth_prior: gt
+    source_files: list[str],
+) -> Iterator[np.ndarray] | None:
+    """D_est per frame, ``[H, W] float32`` metres (0 unknown), or None without a prior."""
+    if config.depth_prior == "none":
+        return None
+    if config.depth_prior == "gt":
+        if gt_depth is None:
+            raise CatalogError(
+                f"tracking.depth_prior is gt but sequence '{seq}' has no depth (no depth.txt / depth images); "
+                "use none, or external with tracking.depth_prior_path"
+            )
+        _check_shape(gt_depth, shape, "gt_depth", seq)
+        return (np.asarray(gt_depth[index], np.float32) for index in range(shape[0]))
+    from ggd_flow.io.external_depth import external_depth_frames
+
+    return external_depth_frames(Path(str(config.depth_prior_path).replace("{seq}", seq)), source_files, shape[1:])

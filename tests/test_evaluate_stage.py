@@ -1,0 +1,134 @@
+"""The evaluate stage in the engine, with fake ingest and track stages writing its inputs."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ggd_flow.engine.catalog import load_catalog
+from ggd_flow.engine.parallel import run_sequential
+from ggd_flow.engine.runner import Pipeline, StepFailed
+from ggd_flow.engine.stage import Stage
+from ggd_flow.geometry import pose_to_tum, quat_to_rotation
+from ggd_flow.metrics.trajectory import evaluate_trajectory, path_length
+from stages import evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+FRAMES, KEYFRAME_EVERY = 60, 5
+WITH_GT = "toy_walker"  # toy_crowd gets no ground truth
+SCALE = 0.4  # the fake tracker's arbitrary monocular scale
+
+
+def ground_truth() -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(FRAMES) / 30.0
+    poses = np.tile(np.eye(4), (FRAMES, 1, 1))
+    poses[:, :3, 3] = np.column_stack([np.sin(t), 0.2 * np.cos(3 * t), 0.4 * t])
+    poses[:, :3, :3] = quat_to_rotation(np.column_stack([0.1 * t, np.zeros(FRAMES), 0.05 * t, np.ones(FRAMES)]))
+    return np.round(1000.0 + t, 6), poses
+
+
+def run_ingest(ctx):
+    timestamps, poses = ground_truth()
+    ctx.save("frames_index", pd.DataFrame({"index": np.arange(FRAMES), "timestamp": timestamps, "source_file": ["f.png"] * FRAMES}))
+    if ctx.seq == WITH_GT:
+        table = {"index": np.arange(FRAMES), "timestamp": timestamps}
+        table.update(dict(zip(evaluate.POSE_COLUMNS, pose_to_tum(poses).T)))
+        ctx.save("gt_poses", pd.DataFrame(table))
+    return {"frames": FRAMES}
+
+
+def run_track(ctx):
+    timestamps, poses = ground_truth()
+    keep = np.arange(0, FRAMES, KEYFRAME_EVERY)
+    rotation = quat_to_rotation(np.array([0.2, -0.1, 0.4, 0.9]))
+    estimate = poses[keep].copy()
+    noise = np.random.default_rng(0).normal(scale=0.01, size=(len(keep), 3))
+    estimate[:, :3, 3] = SCALE * (poses[keep, :3, 3] + noise) @ rotation.T + np.array([1.0, 2.0, 3.0])
+    ctx.save("trajectory", (timestamps[keep], estimate))
+    ctx.save("keyframes", pd.DataFrame({"index": keep, "timestamp": timestamps[keep]}))
+    return {"keyframes": len(keep)}
+
+
+STAGES = {
+    "ingest": Stage(name="ingest", version="1", outputs=("frames_index", "gt_poses"), optional_outputs=("gt_poses",), run=run_ingest),
+    "track": Stage(name="track", version="1", inputs=("frames_index",), outputs=("trajectory", "keyframes"), run=run_track),
+    "evaluate": evaluate.STAGE,
+}
+
+
+def make_pipeline(data_dir: Path, overrides: list[str] = ()) -> Pipeline:
+    return Pipeline(load_catalog([ROOT / "catalog.yaml"], list(overrides), data_dir), stages=STAGES)
+
+
+def run(pipeline: Pipeline, **selection) -> list:
+    plan, _ = pipeline.plan(**selection)
+    run_sequential(pipeline, plan)
+    return [step.key for step in plan]
+
+
+def metrics(pipeline: Pipeline, seq: str) -> dict:
+    table = pipeline.catalog.dataset("metrics", seq).load()
+    assert list(table.columns) == list(evaluate.COLUMNS) and len(table) == 1
+    return table.iloc[0].to_dict()
+
+
+def track_manifest(data_dir: Path, seq: str) -> dict:
+    return json.loads((data_dir / "manifests" / "track" / f"{seq}.json").read_text())
+
+
+def test_row_with_ground_truth(tmp_path):
+    pipeline = make_pipeline(tmp_path)
+    assert run(pipeline, stage="evaluate", seqs=[WITH_GT]) == [("ingest", WITH_GT), ("track", WITH_GT), ("evaluate", WITH_GT)]
+    row = metrics(pipeline, WITH_GT)
+    gt_times, gt_poses = ground_truth()
+    expected = evaluate_trajectory((gt_times, gt_poses), pipeline.catalog.dataset("trajectory", WITH_GT).load(), "sim3")
+    assert row["seq"] == WITH_GT and row["align"] == "sim3" and row["note"] == ""
+    assert row["pairs"] == FRAMES // KEYFRAME_EVERY and row["frames"] == FRAMES and row["keyframes"] == FRAMES // KEYFRAME_EVERY
+    for stat in ("rmse", "std", "mean", "median", "max"):
+        assert row[f"ate_{stat}_cm"] == pytest.approx(100.0 * expected[stat], rel=1e-9)
+    assert 0.1 < row["ate_rmse_cm"] < 3.0  # the 1 cm noise, aligned away only in part
+    assert row["scale"] == pytest.approx(1.0 / SCALE, rel=0.05)
+    assert row["path_length_m"] == pytest.approx(path_length(gt_poses))
+    assert row["ate_rmse_percent_of_path"] == pytest.approx(row["ate_rmse_cm"] / row["path_length_m"])
+    manifest = track_manifest(tmp_path, WITH_GT)
+    assert row["track_wall_s"] == manifest["wall_s"] and row["track_peak_rss_mb"] == manifest["peak_rss_mb"]
+    assert json.loads((tmp_path / "manifests" / "evaluate" / f"{WITH_GT}.json").read_text())["counts"]["pairs"] == row["pairs"]
+
+
+def test_row_without_ground_truth(tmp_path):
+    pipeline = make_pipeline(tmp_path)
+    run(pipeline, stage="evaluate", seqs=["toy_crowd"])
+    row = metrics(pipeline, "toy_crowd")
+    assert row["note"] == "no ground truth" and row["pairs"] == 0
+    for column in ("ate_rmse_cm", "ate_std_cm", "ate_mean_cm", "ate_median_cm", "ate_max_cm", "scale", "path_length_m", "ate_rmse_percent_of_path"):
+        assert math.isnan(row[column]), column
+    assert row["frames"] == FRAMES and row["keyframes"] == FRAMES // KEYFRAME_EVERY
+    assert row["track_wall_s"] == track_manifest(tmp_path, "toy_crowd")["wall_s"]
+
+
+def test_alignment_parameter_reruns_only_evaluate(tmp_path):
+    run(make_pipeline(tmp_path), stage="evaluate", seqs=[WITH_GT])
+    se3 = make_pipeline(tmp_path, ["evaluate.align=se3"])
+    plan, _ = se3.plan(stage="evaluate", seqs=[WITH_GT])
+    assert [step.key for step in plan] == [("evaluate", WITH_GT)] and "parameters changed: evaluate.align" in plan[0].reasons
+    run_sequential(se3, plan)
+    row = metrics(se3, WITH_GT)
+    assert row["align"] == "se3" and row["scale"] == 1.0 and row["ate_rmse_cm"] > 5.0  # the 0.4 scale stays
+
+
+def test_only_evaluate_reports_unmatched_trajectory_and_bad_alignment(tmp_path):
+    pipeline = make_pipeline(tmp_path)
+    run(pipeline, stage="evaluate", seqs=[WITH_GT])
+    # Replace the tracker's output by one on another clock, then evaluate alone.
+    trajectory = pipeline.catalog.dataset("trajectory", WITH_GT)
+    timestamps, poses = trajectory.load()
+    trajectory.save((timestamps + 100.0, poses))
+    with pytest.raises(StepFailed, match=r"only 0 of the 12 poses of .*trajectory\.txt match a pose of .*gt_poses\.parquet"):
+        run(make_pipeline(tmp_path), only="evaluate", seqs=[WITH_GT], force=True)
+    with pytest.raises(StepFailed, match="evaluate.align is 'sim2'; use one of se3, sim3, none"):
+        run(make_pipeline(tmp_path, ["evaluate.align=sim2"]), only="evaluate", seqs=[WITH_GT])
