@@ -135,7 +135,7 @@ params:
     static_floor: 0.0        # lowest static weight (0: masked pixels contribute nothing)
     depth_prior: none        # D_est: none | gt (the sequence's depth) | external (tracking.depth_prior_path)
     depth_prior_path: null   # external: a zarr [N, H, W] metres or a folder of TUM depth PNGs; {seq} is replaced
-    lambda_depth: 0.1        # lambda_d of the prior term lambda_d sum S (d - 1/D_est)^2 (inverse depth, 1/m)
+    lambda_depth: 1000.0     # lambda_d of the prior term lambda_d sum S (d - 1/D_est)^2 (inverse depth in 1/m against px^2; docs/tracking.md)
     lambda_smooth: 0.01      # lambda_s of the smoothness term ||log(T_{k-1}^-1 T_k)||^2
     grid_stride: 8           # pixels between depth samples (DROID's 1/8 grid: 40x30 at 320x240)
     flow_preset: medium      # DIS preset of the correspondences

@@ -19,6 +19,16 @@ def mask_inputs(ctx: StepContext) -> list[InputRef]:
     return [InputRef("masks", ctx.seq)] if ctx.param("tracking.masks") == "gmm" else []
 
 
+def external_depth_files(ctx: StepContext) -> list:
+    """With an external depth prior, its files enter the fingerprint: new depth maps re-run tracking."""
+    from pathlib import Path
+
+    if ctx.param("tracking.depth_prior") != "external" or not ctx.param("tracking.depth_prior_path"):
+        return []
+    path = Path(str(ctx.param("tracking.depth_prior_path")).replace("{seq}", ctx.seq))
+    return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else ([path] if path.exists() else [])
+
+
 def run(ctx: StepContext) -> dict:
     import numpy as np
     import pandas as pd
@@ -92,6 +102,7 @@ STAGE = Stage(
     inputs=("frames", "frames_index"),
     optional_inputs=("gt_masks", "gt_depth"),
     extra_inputs=mask_inputs,
+    source_files=external_depth_files,
     outputs=("trajectory", "keyframes", "keyframe_depth", "tracking_log"),
     params=("tracking",),
     run=run,

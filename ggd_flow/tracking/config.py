@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from ggd_flow.config import config_from_dict
@@ -30,7 +31,7 @@ class TrackingConfig:
     depth_prior_path: str | None = None
     """For ``external``: a folder of per-frame depth PNGs (TUM scale 5000, named like ``frames.parquet``'s
     source files) or a zarr array ``[N, H, W]`` float metres at the frames' size."""
-    lambda_depth: float = 0.1
+    lambda_depth: float = 1000.0
     """lambda_d: weight of the prior term sum S (d - 1/D_est)^2 on inverse depth (1/m)."""
     lambda_smooth: float = 0.01
     """lambda_s: weight of the smoothness term ||log(T_{k-1}^-1 T_k)||^2 between consecutive keyframes."""
@@ -94,14 +95,28 @@ class TrackingConfig:
             raise CatalogError("tracking.depth_prior: external needs tracking.depth_prior_path (a folder of depth PNGs or a zarr array)")
         if self.device not in ("cpu", "cuda"):
             raise CatalogError(f"tracking.device is {self.device!r}; use cpu or cuda")
-        positive = ("grid_stride", "keyframe_every", "window", "temporal_radius", "huber", "consistency_sigma", "motion_threshold")
-        for key in positive:
+        integers = ("grid_stride", "keyframe_every", "window", "temporal_radius", "warmup_keyframes", "fixed_in_window", "threads")
+        counts = ("warmup_iterations", "frontend_iterations", "backend_iterations", "proximity_edges", "refine_iterations")
+        for key in integers + counts:
             value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
-                raise CatalogError(f"tracking.{key} is {value!r}; it must be a number > 0")
-        if not 0.0 <= self.static_floor <= 1.0:
+            if isinstance(value, bool) or not isinstance(value, int) or value < (0 if key in counts else 1):
+                raise CatalogError(f"tracking.{key} is {value!r}; it must be a whole number >= {0 if key in counts else 1}")
+        positive = ("huber", "consistency_sigma", "motion_threshold", "proximity_max_flow")
+        non_negative = ("lambda_depth", "lambda_smooth", "static_floor", "min_depth", "frontend_damping", "frontend_epsilon",
+                        "backend_damping", "backend_epsilon")
+        for key in positive + non_negative:
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0 or (
+                key in positive and value == 0
+            ):
+                raise CatalogError(f"tracking.{key} is {value!r}; it must be a finite number {'> 0' if key in positive else '>= 0'}")
+        if self.static_floor > 1.0:
             raise CatalogError(f"tracking.static_floor is {self.static_floor!r}; use a number in [0, 1]")
-        if self.fixed_in_window < 1 or self.fixed_in_window >= self.window:
+        if self.flow_finest_scale is not None and (
+            isinstance(self.flow_finest_scale, bool) or not isinstance(self.flow_finest_scale, int) or not 0 <= self.flow_finest_scale <= 4
+        ):
+            raise CatalogError(f"tracking.flow_finest_scale is {self.flow_finest_scale!r}; use null or a pyramid level 0..4")
+        if self.fixed_in_window >= self.window:
             raise CatalogError(f"tracking.fixed_in_window is {self.fixed_in_window}; use 1 .. window - 1")
         if self.warmup_keyframes < 2:
             raise CatalogError(f"tracking.warmup_keyframes is {self.warmup_keyframes}; use at least 2")

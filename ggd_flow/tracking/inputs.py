@@ -26,27 +26,26 @@ def static_weight_frames(
     masks: Any | None,  # the masks stage's group (prob [N, H, W] float16, mask [N, H, W] bool), for masks: gmm
     gt_masks: Any | None,  # [N, H, W] bool, for masks: gt
 ) -> Iterator[np.ndarray]:
-    """S = 1 - M per frame, ``[H, W] float32`` in [0, 1] (``static_floor`` is applied by the tracker)."""
+    """S = 1 - M per frame, ``[H, W] float32`` in [0, 1] (``static_floor`` is applied by the tracker).
+
+    Missing or mis-shaped sources are refused here, before any frame is read.
+    """
     count, height, width = shape
     if config.masks == "none":
-        for _ in range(count):
-            yield np.ones((height, width), np.float32)
-        return
+        return (np.ones((height, width), np.float32) for _ in range(count))
     if config.masks == "gt":
         if gt_masks is None:
             raise CatalogError(f"tracking.masks is gt but sequence '{seq}' has no ground-truth masks; use gmm or none")
         _check_shape(gt_masks, shape, "gt_masks", seq)
-        for index in range(count):
-            yield (~np.asarray(gt_masks[index], bool)).astype(np.float32)
-        return
+        return ((~np.asarray(gt_masks[index], bool)).astype(np.float32) for index in range(count))
     if masks is None:
         raise InputDataError(f"sequence '{seq}' has no motion masks; run: ggd-flow run --stage masks --seq {seq}")
     name = "prob" if config.static_weight == "prob" else "mask"
     array = masks[name]
     _check_shape(array, shape, f"masks/{name}", seq)
-    for index in range(count):
-        values = np.asarray(array[index])
-        yield (1.0 - values.astype(np.float32)) if name == "prob" else (~values.astype(bool)).astype(np.float32)
+    if name == "prob":
+        return (1.0 - np.asarray(array[index], np.float32) for index in range(count))
+    return ((~np.asarray(array[index], bool)).astype(np.float32) for index in range(count))
 
 
 def prior_depth_frames(

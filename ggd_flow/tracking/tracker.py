@@ -341,14 +341,21 @@ class Tracker:
     # -- output ------------------------------------------------------------------------------
     def finish(self) -> TrackingResult:
         cfg = self.config
+        if self.pending and self.frame_count >= 3:
+            # The last frame becomes a keyframe, so trailing frames (or a short sequence) are bracketed and optimised;
+            # two frames alone stay motion-only (a two-view adjustment over a tiny baseline trades rotation for depth).
+            frame = self.pending.pop()
+            last = self.keyframes[-1]
+            self._promote(frame, *self.correspondences(last.gray, frame.gray))
         if len(self.keyframes) >= 2:
             if not self.initialised:
                 self._optimise(list(range(len(self.keyframes))), cfg.warmup_iterations, "warmup")
                 self.initialised = True
             self._add_proximity_edges()
             self._optimise(list(range(len(self.keyframes))), cfg.backend_iterations, "backend")
-        elif self.frame_count <= 2:
-            self._warn(f"only {self.frame_count} frame(s) with {len(self.keyframes)} keyframe(s): poses stay near the first")
+        if self.frame_count <= 2 or len(self.keyframes) < 2:
+            self._warn(f"only {self.frame_count} frame(s) with {len(self.keyframes)} keyframe(s): too few for a reliable "
+                       "trajectory (monocular depth needs parallax over several frames)")
         if len(self.keyframes) >= 2 and float(self.poses[:, :3, 3].norm(dim=1).max()) < 1e-6:
             self._warn("the camera barely moved: depth is unobservable and poses stay at their start")
         poses = np.zeros((self.frame_count, 4, 4))

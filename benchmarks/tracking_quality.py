@@ -1,0 +1,96 @@
+"""Tracking quality: ATE (Sim(3)-aligned) per sequence and mask source, as a markdown table.
+
+    .venv/bin/python benchmarks/tracking_quality.py [--data-dir data/tracking] [--seq NAME ...] [--variants ...]
+
+Runs the pipeline up to the masks on catalogs/tracking.yaml (cached), then tracks every sequence with
+each variant (the catalog's tracking parameters with one change) through the same library call the
+track stage makes, and scores it with the evaluate stage's ATE. Rows say which sequences chose the
+settings (validation) and which did not (test).
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from ggd_flow.engine.catalog import load_catalog  # noqa: E402
+from ggd_flow.geometry import intrinsics_from_attrs, pose_from_tum  # noqa: E402
+from ggd_flow.metrics.trajectory import evaluate_trajectory, path_length  # noqa: E402
+from ggd_flow.tracking.config import TrackingConfig  # noqa: E402
+from ggd_flow.tracking.inputs import prior_depth_frames, static_weight_frames  # noqa: E402
+from ggd_flow.tracking.tracker import track_sequence  # noqa: E402
+
+CATALOG = ROOT / "catalogs" / "tracking.yaml"
+ROLES = {"toy_walker": "validation", "toy_crowd": "validation", "tum_desk": "real", "composite_one": "real", "composite_crowd": "real"}
+VARIANTS = {
+    "gmm": {},
+    "gt": {"masks": "gt"},
+    "none": {"masks": "none"},
+    "gmm+depth_gt": {"depth_prior": "gt"},
+    "prob": {"static_weight": "prob"},
+}
+
+
+def track_one(catalog, seq: str, overrides: dict) -> dict | None:
+    base = dict(catalog.params.get("tracking", {}))
+    config = TrackingConfig.from_params({**base, **overrides})
+    ds = lambda name: catalog.dataset(name, seq)  # noqa: E731
+    if (config.masks == "gt" and not ds("gt_masks").exists()) or (config.depth_prior == "gt" and not ds("gt_depth").exists()):
+        return None
+    frames = ds("frames").load()
+    index = ds("frames_index").load()
+    count, height, width = frames.shape[:3]
+    masks = ds("masks").load() if config.masks == "gmm" else None
+    gt_masks = ds("gt_masks").load() if ds("gt_masks").exists() else None
+    gt_depth = ds("gt_depth").load() if ds("gt_depth").exists() else None
+    statics = static_weight_frames(config, seq, (count, height, width), masks, gt_masks)
+    priors = prior_depth_frames(config, seq, (count, height, width), gt_depth, index["source_file"].tolist())
+    started = time.perf_counter()
+    result = track_sequence(config, (frames[i] for i in range(count)), statics, intrinsics_from_attrs(dict(frames.attrs)),
+                            (height, width), priors)
+    seconds = time.perf_counter() - started
+    gt = ds("gt_poses").load()
+    reference = (gt["timestamp"].to_numpy(), pose_from_tum(gt[["tx", "ty", "tz", "qx", "qy", "qz", "qw"]].to_numpy()))
+    ate = evaluate_trajectory(reference, (index["timestamp"].to_numpy(), result.poses), "sim3")
+    return {"rmse_cm": 100 * ate["rmse"], "std_cm": 100 * ate["std"], "percent": 100 * ate["rmse"] / path_length(reference[1]),
+            "fps": count / seconds, "keyframes": len(result.keyframe_frames)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data-dir", default=str(ROOT / "data" / "tracking"))
+    parser.add_argument("--seq", nargs="*", help="sequences (default: all of catalogs/tracking.yaml)")
+    parser.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS))
+    args = parser.parse_args()
+    seq_args = [a for s in (args.seq or []) for a in ("--seq", s)]
+    subprocess.run([sys.executable, "-m", "ggd_flow.cli", "--catalog", str(CATALOG), "--data-dir", args.data_dir, "run",
+                    "--stage", "masks", *seq_args], check=True, cwd=ROOT)
+    catalog = load_catalog([ROOT / "catalog.yaml", CATALOG], [], Path(args.data_dir))
+    seqs = args.seq or list(catalog.sequences)
+    print("\n| sequence | role | " + " | ".join(f"{v}: ATE cm (std) / % path" for v in args.variants) + " | keyframes | frames/s |")
+    print("|---|---|" + "---|" * len(args.variants) + "---|---|")
+    for seq in seqs:
+        cells, info = [], None
+        for variant in args.variants:
+            row = track_one(catalog, seq, VARIANTS[variant])
+            if row is None:
+                cells.append("n/a")
+                continue
+            info = info or row
+            cells.append(f"{row['rmse_cm']:.2f} ({row['std_cm']:.2f}) / {row['percent']:.2f}")
+        role = ROLES.get(seq, "test")
+        print(f"| {seq} | {role} | " + " | ".join(cells) + f" | {info['keyframes'] if info else '-'} | {info['fps'] if info else 0:.1f} |",
+              flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
