@@ -18,6 +18,17 @@ def shared_dir() -> Path:
     return SHARED
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """As the track stage does: the solver's systems are tiny and thread start-up would dominate (13x slower on two)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture
 def fake_catalog(tmp_path) -> Path:
     from fake_stages import CATALOG

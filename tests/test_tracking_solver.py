@@ -48,13 +48,7 @@ INTRINSICS = torch.tensor([30.0, 31.0, 15.5, 11.5], dtype=F64)  # fx, fy, cx, cy
 MIN_DEPTH = 0.05
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """The solver's systems are tiny: thread start-up would dominate (the track stage runs on one thread too)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 # -- synthetic scenes -----------------------------------------------------------------------------

@@ -34,13 +34,7 @@ HW = (96, 128)
 GT = TrackingConfig(masks="gt")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """As the track stage does: the solver's systems are tiny and thread start-up would dominate."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def toy(seed: int, movers: int = 1, frames: int = 30) -> tuple[ToyConfig, list]:

@@ -42,6 +42,7 @@ from ggd_flow.io.camera import CAMERA_FILE_NAME, CameraModel, load_camera_file
 from ggd_flow.io.davis import DAVIS_QUALITY, davis_sequences, list_davis_sequence
 from ggd_flow.io.images import read_color_image, read_mask_png
 from ggd_flow.io.sources import MASKS_FOLDER
+from ggd_flow.io.toy_writer import swap_into_place
 from ggd_flow.io.tum import parse_list_file
 
 STAMP_FILE = "composite.json"
@@ -495,13 +496,7 @@ def write_composite_sequence(out_dir: Path, background_dir: Path, davis_root: Pa
             "coverage_range": [round(float(np.min(coverage)), 6), round(float(np.max(coverage)), 6)],
         }
         (partial / STAMP_FILE).write_text(json.dumps(stamp, indent=2) + "\n")
-        if out_dir.exists():
-            retired = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-            out_dir.rename(retired)
-            partial.rename(out_dir)
-            shutil.rmtree(retired)
-        else:
-            partial.rename(out_dir)
+        swap_into_place(partial, out_dir)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise

@@ -75,17 +75,22 @@ def write_toy_sequence(out_dir: Path, config: ToyConfig) -> Path:
     shutil.rmtree(partial, ignore_errors=True)
     try:
         _write_contents(partial, config)
-        if out_dir.exists():
-            retired = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
-            out_dir.rename(retired)
-            partial.rename(out_dir)
-            shutil.rmtree(retired)
-        else:
-            partial.rename(out_dir)
+        swap_into_place(partial, out_dir)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
     return out_dir
+
+
+def swap_into_place(partial: Path, out_dir: Path) -> None:
+    """Rename the complete folder ``partial`` to ``out_dir``, retiring an older ``out_dir`` only after the swap."""
+    if out_dir.exists():
+        retired = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+        out_dir.rename(retired)
+        partial.rename(out_dir)
+        shutil.rmtree(retired)
+    else:
+        partial.rename(out_dir)
 
 
 def _write_contents(folder: Path, config: ToyConfig) -> None:
