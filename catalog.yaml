@@ -146,10 +146,10 @@ params:
     keyframe_every: 9        # a keyframe forced after this many frames (WildGS-SLAM: 9)
     warmup_keyframes: 5      # keyframes before the first joint optimisation (DROID: 8)
     warmup_iterations: 15    # its Gauss-Newton iterations
-    window: 25               # frontend sliding window, keyframes (DROID: 25)
+    window: 12               # frontend sliding window, keyframes (DROID: 25; 12 as accurate here, docs/tracking.md)
     fixed_in_window: 2       # oldest poses of a full window held fixed (gauge and scale)
     temporal_radius: 3       # links to this many previous keyframes, both ways (DROID: 2-3)
-    frontend_iterations: 4   # Gauss-Newton iterations per new keyframe
+    frontend_iterations: 3   # Gauss-Newton iterations per new keyframe
     backend_iterations: 12   # final global optimisation over all keyframes
     proximity_edges: 3       # backend: extra edges per keyframe to older overlapping keyframes
     proximity_max_flow: 40.0 # backend: their mean induced flow must stay below this (px)

@@ -37,8 +37,11 @@ from ggd_flow.metrics.masks import sequence_scores  # noqa: E402
 from ggd_flow.motion.gmm import GMM  # noqa: E402
 from ggd_flow.motion.infer import evaluate_gmm, load_gmm, load_refiner, predict_training_sequence  # noqa: E402
 from ggd_flow.motion.postprocess import binarize, classical_motion_prob  # noqa: E402
-from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, RefinerTrainConfig, train_refiner  # noqa: E402
-from ggd_flow.motion.train import TrainConfig, TrainingSequence, model_config_from_params, train_gmm  # noqa: E402
+from ggd_flow.motion.refine import MaskRefiner  # noqa: E402
+from ggd_flow.motion.refine_train import train_refiner  # noqa: E402
+from ggd_flow.motion.train import train_gmm  # noqa: E402
+from ggd_flow.motion.training_config import GMMTrainingParams  # noqa: E402
+from ggd_flow.motion.training_data import TrainingSequence, is_synthetic, load_training_sequence  # noqa: E402
 
 VARIANTS: dict[str, dict] = {
     "gmm (default)": {},
@@ -67,24 +70,13 @@ REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
 """Refiner variant name -> overrides of the catalog's ``gmm.refiner:`` and ``gmm.refiner_training:`` blocks."""
 
 
-def load_sequence(catalog, seq: str, use_cue: bool) -> TrainingSequence:
-    """Everything a GMM or its refiner reads, in memory."""
-    import zarr
-
+def load_sequence(catalog, seq: str) -> TrainingSequence:
+    """Everything a GMM or its refiner reads, in memory (the cue too: variants without it drop it)."""
     def open_(name):
-        return zarr.open(str(catalog.dataset(name, seq).filepath), mode="r")
+        return catalog.dataset(name, seq).load()
 
-    flow = open_("flow")
-    return TrainingSequence(
-        name=seq,
-        features=np.asarray(open_("features")[:]),
-        masks=np.asarray(open_("gt_masks")[:], bool),
-        cue=np.asarray(flow["cue"][:], np.float32) if use_cue else None,
-        synthetic=catalog.sequences[seq].get("source") == "toy",
-        frames=np.asarray(open_("frames")[:]),
-        residual=np.asarray(flow["residual"][:]),
-        flow=np.asarray(flow["flow"][:]),
-    )
+    return load_training_sequence(seq, open_("features"), open_("gt_masks"), open_("flow"), open_("frames"),
+                                  synthetic=is_synthetic(catalog.sequences[seq]), use_cue=True, dense_flow=True)
 
 
 def file_stem(method: str) -> str:
@@ -127,13 +119,14 @@ def main() -> None:
 
     catalog = load_catalog([Path("catalog.yaml"), Path(args.catalog)], data_dir=Path(args.data_dir))
     params = catalog.params_for(None)["gmm"]
-    train_names, val_names = list(params["train_sequences"]), list(params["val_sequences"])
+    setup = GMMTrainingParams.from_params(params)
+    train_names, val_names = list(setup.train_sequences), list(setup.val_sequences)
     leaked = set(args.toy_test) & set(train_names)
     assert not leaked, f"toy test sequences {leaked} are in the training split"
-    data = {s: load_sequence(catalog, s, True) for s in train_names + val_names + args.toy_test}
+    data = {s: load_sequence(catalog, s) for s in train_names + val_names + args.toy_test}
     real_val = [s for s in val_names if not data[s].synthetic]  # toy validation sequences only steer early stopping
     tests = {"DAVIS val": {s: data[s] for s in real_val}, "toy unseen": {s: data[s] for s in args.toy_test}}
-    radius = int(params["val_dilation_radius"])
+    radius = setup.val_dilation_radius
     out_dir = Path(args.out) if args.out else None
     if out_dir:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -176,11 +169,9 @@ def main() -> None:
         val = [data[s] for s in val_names]
         for name in args.refiner_variants:
             architecture, training = REFINER_VARIANTS[name]
-            refiner_config = RefinerConfig.from_dict({**dict(params.get("refiner") or {}), **architecture})
-            training_config = RefinerTrainConfig.from_dict({**dict(params.get("refiner_training") or {}), **training})
             began = time.monotonic()
-            entry = train_refiner(shipped, refiner_config, training_config,
-                                  TrainConfig.from_params(params), train,
+            entry = train_refiner(shipped, replace(setup.refiner, **architecture), replace(setup.refiner_training, **training),
+                                  setup.training, train,
                                   lambda r: evaluate_gmm(shipped, val, radius, r), log=lambda line: print(f"  [{name}] {line}", flush=True))
             minutes = (time.monotonic() - began) / 60
             report(name, gmm_masks(shipped, tested, radius, load_refiner({"refiner": entry}, name)),
@@ -190,8 +181,9 @@ def main() -> None:
         overrides = {**params, **common, **VARIANTS[name]}
         if args.steps:
             overrides["steps"] = args.steps
-        model_config = model_config_from_params(overrides, feature_dim=int(data[train_names[0]].features.shape[-1]))
-        train_config = replace(TrainConfig.from_params(overrides), max_minutes=args.minutes)
+        variant = GMMTrainingParams.from_params(overrides)
+        model_config = variant.model_config(int(data[train_names[0]].features.shape[-1]))
+        train_config = replace(variant.training, max_minutes=args.minutes)
         strip = (lambda s: s) if model_config.cue_channels else (lambda s: replace(s, cue=None))
         train = [strip(data[s]) for s in train_names]
         val = [strip(data[s]) for s in val_names]

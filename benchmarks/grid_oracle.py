@@ -28,7 +28,7 @@ from ggd_flow.engine.catalog import load_catalog  # noqa: E402
 from ggd_flow.features.grid import feature_input_size  # noqa: E402
 from ggd_flow.metrics.masks import jaccard  # noqa: E402
 from ggd_flow.motion.postprocess import binarize  # noqa: E402
-from ggd_flow.motion.train import upsample_logits  # noqa: E402
+from ggd_flow.motion.gmm import upsample_logits  # noqa: E402
 
 
 def oracle_j(masks: np.ndarray, patch: int, radius: int) -> float:  # masks: [N, H, W] bool

@@ -28,8 +28,8 @@ from scipy import ndimage
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
-from ggd_flow.metrics.masks import jaccard  # noqa: E402
-from ggd_flow.motion.postprocess import binarize, dilate  # noqa: E402
+from ggd_flow.metrics.masks import dilate, jaccard  # noqa: E402
+from ggd_flow.motion.postprocess import binarize  # noqa: E402
 
 ORACLE_THRESHOLDS = np.linspace(0.05, 0.95, 19)
 

@@ -4,9 +4,9 @@
 
 For each length, a toy sequence (seed 201, never used for a decision) is ingested, its masks taken from
 the ground truth (the mask source does not change the tracker's work), and the track stage is run
-through the engine (``--force``): frames/s and peak memory come from the step's manifest. Then the
-tracker is run in-process to record the resident memory every 100 frames and around the final
-global optimisation. Speed is also given as a ratio against the time of one DIS flow between two
+through the engine (``--force``, with one and with two solver threads): frames/s and peak memory come
+from the step's manifest. Then the tracker is run in-process to record the resident memory every 100
+frames and around the final global optimisation. Speed is also given as a ratio against the time of one DIS flow between two
 frames of the same sequence, measured in the same run (the tracker computes about four per frame).
 """
 
@@ -38,6 +38,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, nargs="*", default=[120, 900])
     parser.add_argument("--data-dir", default=str(ROOT / "data" / "bench_tracking"))
+    parser.add_argument("--threads", type=int, nargs="*", default=[1, 2], help="torch threads of the solver to time the stage with")
     args = parser.parse_args()
     import torch
     import zarr
@@ -59,10 +60,14 @@ def main() -> int:
     rows = []
     for n in args.frames:
         seq = f"speed_{n}"
-        subprocess.run(common + ["--params", "tracking.masks=gt", "run", "--only", "track", "--seq", seq, "--force"],
-                       check=True, cwd=ROOT, capture_output=True)
-        manifest = json.loads((data / "manifests" / "track" / f"{seq}.json").read_text())
-        wall, peak = float(manifest["wall_s"]), manifest["peak_rss_mb"]
+        threads_wall = {}
+        # Thread counts are compared on the shortest sequence only (more threads are much slower here).
+        for threads in sorted(set(args.threads) if n == min(args.frames) else {min(args.threads)}, reverse=True):
+            subprocess.run(common + ["--params", "tracking.masks=gt", "--params", f"tracking.threads={threads}", "run", "--only",
+                                     "track", "--seq", seq, "--force"], check=True, cwd=ROOT, capture_output=True)
+            manifest = json.loads((data / "manifests" / "track" / f"{seq}.json").read_text())
+            threads_wall[threads] = float(manifest["wall_s"])
+        wall, peak = threads_wall[min(args.threads)], manifest["peak_rss_mb"]
 
         catalog = load_catalog([ROOT / "catalog.yaml", catalog_file], ["tracking.masks=gt"], data)
         frames = zarr.open_array(str(catalog.dataset("frames", seq).filepath), mode="r")
@@ -90,7 +95,7 @@ def main() -> int:
             "frames": n, "keyframes": len(result.keyframe_frames), "stage_s": wall, "stage_fps": n / wall, "stage_peak_mib": peak,
             "frontend_s": frontend_s, "finish_s": backend_s, "rss_before_finish_mib": round(before_backend),
             "max_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
-            "x_flow": (wall / n) / flow_s, "flow_ms": 1000 * flow_s, "memory_every_100": memory,
+            "x_flow": (wall / n) / flow_s, "threads_fps": {t: round(n / w, 1) for t, w in threads_wall.items()}, "flow_ms": 1000 * flow_s, "memory_every_100": memory,
         })
     print("\n| frames | keyframes | track stage s | frames/s | peak MB (manifest) | x one DIS flow per frame | "
           "frontend s | final global step s | RSS before / after it MiB |")
@@ -99,6 +104,8 @@ def main() -> int:
         print(f"| {r['frames']} | {r['keyframes']} | {r['stage_s']:.1f} | {r['stage_fps']:.1f} | {r['stage_peak_mib']} | "
               f"{r['x_flow']:.1f} (flow {r['flow_ms']:.1f} ms) | {r['frontend_s']:.1f} | {r['finish_s']:.1f} | "
               f"{r['rss_before_finish_mib']} / {r['max_rss_mib']} |")
+    for r in rows:
+        print(f"stage frames/s by solver threads, {r['frames']} frames: {r['threads_fps']}")
     for r in rows:
         print(f"resident memory (MiB) after every 100 frames, {r['frames']} frames: {r['memory_every_100']}")
     return 0

@@ -17,12 +17,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
-from ggd_flow.geometry import intrinsics_from_attrs, pose_from_tum  # noqa: E402
+from ggd_flow.geometry import intrinsics_from_attrs  # noqa: E402
+from ggd_flow.io.poses import read_poses  # noqa: E402
 from ggd_flow.metrics.trajectory import evaluate_trajectory, path_length  # noqa: E402
 from ggd_flow.tracking.config import TrackingConfig  # noqa: E402
 from ggd_flow.tracking.inputs import prior_depth_frames, static_weight_frames  # noqa: E402
@@ -42,6 +44,7 @@ VARIANTS = {
 def track_one(catalog, seq: str, overrides: dict) -> dict | None:
     base = dict(catalog.params.get("tracking", {}))
     config = TrackingConfig.from_params({**base, **overrides})
+    torch.set_num_threads(config.threads)  # as the track stage does: more threads are slower on these small systems
     ds = lambda name: catalog.dataset(name, seq)  # noqa: E731
     if (config.masks == "gt" and not ds("gt_masks").exists()) or (config.depth_prior == "gt" and not ds("gt_depth").exists()):
         return None
@@ -57,8 +60,7 @@ def track_one(catalog, seq: str, overrides: dict) -> dict | None:
     result = track_sequence(config, (frames[i] for i in range(count)), statics, intrinsics_from_attrs(dict(frames.attrs)),
                             (height, width), priors)
     seconds = time.perf_counter() - started
-    gt = ds("gt_poses").load()
-    reference = (gt["timestamp"].to_numpy(), pose_from_tum(gt[["tx", "ty", "tz", "qx", "qy", "qz", "qw"]].to_numpy()))
+    reference = read_poses(ds("gt_poses").filepath)
     ate = evaluate_trajectory(reference, (index["timestamp"].to_numpy(), result.poses), "sim3")
     return {"rmse_cm": 100 * ate["rmse"], "std_cm": 100 * ate["std"], "percent": 100 * ate["rmse"] / path_length(reference[1]),
             "fps": count / seconds, "keyframes": len(result.keyframe_frames)}

@@ -166,7 +166,7 @@ def cmd_list(args) -> int:
     pipeline = Pipeline(catalog)
     print(f"data directory: {catalog.data_dir}\n\nsequences:")
     for name, entry in catalog.sequences.items():
-        print(f"  {name:<20} {entry['source']:<9} {entry.get('path', '(generated)')}")
+        print(f"  {name:<20} {entry.get('source', '-'):<9} {entry.get('path', '(generated)')}")
     print("\nstages:")
     for stage in pipeline.stages.values():
         reads = ", ".join(stage.inputs + stage.optional_inputs) or "-"
@@ -245,16 +245,14 @@ def cmd_masks_report(args) -> int:
 
 def cmd_ate(args) -> int:
     from ggd_flow.errors import InputDataError
-    from ggd_flow.geometry import pose_from_tum
-    from ggd_flow.io.tum import parse_trajectory_file
+    from ggd_flow.io.poses import read_poses
     from ggd_flow.metrics.trajectory import evaluate_trajectory
 
     trajectories = []
     for path in (Path(args.reference), Path(args.estimate)):
         if not path.is_file():
             raise InputDataError(f"trajectory file {path} does not exist or is not a file; give a TUM trajectory 'timestamp tx ty tz qx qy qz qw'")
-        timestamps, rows = parse_trajectory_file(path)
-        trajectories.append((timestamps, pose_from_tum(rows)))
+        trajectories.append(read_poses(path))
     result = evaluate_trajectory(
         *trajectories, args.align, args.max_diff, reference_name=args.reference, estimate_name=args.estimate
     )

@@ -322,6 +322,14 @@ def intrinsics_from_attrs(attrs: Mapping) -> np.ndarray:
     return k
 
 
+def intrinsics_to_attrs(intrinsics: np.ndarray) -> dict:
+    """The attributes :func:`intrinsics_from_attrs` reads back: ``{"intrinsics": K as a 3x3 list}``
+    (checked the same way, so an artifact is never written with a K it could not be read with)."""
+    attrs = {"intrinsics": np.asarray(intrinsics, dtype=np.float64).tolist()}
+    intrinsics_from_attrs(attrs)
+    return attrs
+
+
 def backproject(depth: np.ndarray, intrinsics: np.ndarray) -> np.ndarray:
     """Depth ``[H, W]`` (metres, z) to camera-frame points ``[H, W, 3]``."""
     assert depth.ndim == 2, f"depth is [H, W], got shape {depth.shape}"

@@ -16,15 +16,14 @@ COLUMNS = (
     "seq", "align", "ate_rmse_cm", "ate_std_cm", "ate_mean_cm", "ate_median_cm", "ate_max_cm", "pairs", "scale",
     "frames", "keyframes", "path_length_m", "ate_rmse_percent_of_path", "track_wall_s", "track_peak_rss_mb", "note",
 )
-POSE_COLUMNS = ("tx", "ty", "tz", "qx", "qy", "qz", "qw")
 
 
 def run(ctx: StepContext) -> dict:
     import numpy as np
     import pandas as pd
 
-    from ggd_flow.errors import CatalogError, InputDataError
-    from ggd_flow.geometry import pose_from_tum
+    from ggd_flow.errors import CatalogError
+    from ggd_flow.io.poses import poses_from_columns
     from ggd_flow.metrics.trajectory import ALIGNMENTS, evaluate_trajectory, path_length
 
     align = ctx.param("evaluate.align")
@@ -42,13 +41,9 @@ def run(ctx: StepContext) -> dict:
     row.update({f"ate_{stat}_cm": nan for stat in ("rmse", "std", "mean", "median", "max")})
     counts = {"note": "no ground truth"}
     if ctx.has_input("gt_poses"):
-        truth = ctx.load("gt_poses")
-        absent = [name for name in ("timestamp", *POSE_COLUMNS) if name not in truth.columns]
-        if absent:
-            raise InputDataError(f"{ctx.input_path('gt_poses')} lacks column(s) {absent}; re-run the ingest stage")
-        gt_poses = pose_from_tum(truth[list(POSE_COLUMNS)].to_numpy(np.float64))  # [N, 4, 4]
+        gt_times, gt_poses = poses_from_columns(ctx.load("gt_poses"), where=str(ctx.input_path("gt_poses")))  # [N], [N, 4, 4]
         ate = evaluate_trajectory(
-            (truth["timestamp"].to_numpy(np.float64), gt_poses), ctx.load("trajectory"), align,
+            (gt_times, gt_poses), ctx.load("trajectory"), align,
             ctx.param("evaluate.max_time_difference"),
             reference_name=str(ctx.input_path("gt_poses")), estimate_name=str(ctx.input_path("trajectory")),
         )

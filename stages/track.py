@@ -36,13 +36,14 @@ def run(ctx: StepContext) -> dict:
 
     from ggd_flow.engine.datasets import create_zarr_array
     from ggd_flow.errors import InputDataError
-    from ggd_flow.geometry import intrinsics_from_attrs, pose_to_tum
+    from ggd_flow.geometry import intrinsics_from_attrs, intrinsics_to_attrs
+    from ggd_flow.io.poses import pose_columns
     from ggd_flow.tracking.config import TrackingConfig
     from ggd_flow.tracking.inputs import prior_depth_frames, static_weight_frames
     from ggd_flow.tracking.tracker import track_sequence
 
     config = TrackingConfig.from_params(dict(ctx.param("tracking")))
-    torch.set_num_threads(max(1, min(config.threads, ctx.torch_threads or config.threads)))
+    torch.set_num_threads(max(1, min(config.threads, ctx.threads or config.threads)))
     frames = ctx.load("frames")  # [N, H, W, 3] uint8, lazy
     index = ctx.load("frames_index")
     count, height, width = frames.shape[:3]
@@ -61,19 +62,16 @@ def run(ctx: StepContext) -> dict:
     )
 
     ctx.save("trajectory", (index["timestamp"].to_numpy(), result.poses))
-    keyframe_rows = pose_to_tum(result.poses[result.keyframe_frames])
-    ctx.save("keyframes", pd.DataFrame({
-        "keyframe": np.arange(len(result.keyframe_frames)),
-        "index": result.keyframe_frames,
-        "timestamp": index["timestamp"].to_numpy()[result.keyframe_frames],
-        **{name: keyframe_rows[:, k] for k, name in enumerate(("tx", "ty", "tz", "qx", "qy", "qz", "qw"))},
-        "mean_residual_px": result.keyframe_residual,
-    }))
+    keyframe_times = index["timestamp"].to_numpy()[result.keyframe_frames]
+    # A pose table's "index" counts its rows; here it is the keyframe's frame index, and "keyframe" counts.
+    columns = pose_columns(keyframe_times, result.poses[result.keyframe_frames])
+    columns.update({"keyframe": columns["index"], "index": result.keyframe_frames, "mean_residual_px": result.keyframe_residual})
+    ctx.save("keyframes", pd.DataFrame(columns)[["keyframe", "index", "timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw", "mean_residual_px"]])
     depth_path = ctx.output_path("keyframe_depth")
     rows, cols = result.grid_pixels.shape[:2]
     attrs = {
         "grid_stride": config.grid_stride,
-        "intrinsics": intrinsics.tolist(),
+        **intrinsics_to_attrs(intrinsics),
         "frame_size": [height, width],
         "scale": "metric (metres, from the depth prior)" if result.metric_scale else "normalised (mean inverse depth 1 over the first keyframes)",
         "keyframe_frames": result.keyframe_frames.tolist(),

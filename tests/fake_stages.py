@@ -4,6 +4,11 @@
 ``total`` sums every sequence's doubled numbers into a JSON file. ``make`` sleeps
 ``make.sleep_s`` per frame so tests can kill it mid-write, and fails at frame ``make.fail_at``.
 Every run appends a line to ``<data_dir>/runs.log`` so tests can count executions.
+
+As a pipeline module it also gives the engine its hooks (see ggd_flow.engine.hooks): a sequence
+check (``frames`` must be a positive whole number), a ``numbers_text`` dataset type and a thread
+hook that records what it was given in :data:`THREADS_GIVEN`. It has no source kinds: the engine
+does not know any.
 """
 
 from __future__ import annotations
@@ -12,9 +17,11 @@ import time
 
 import numpy as np
 
-from ggd_flow.engine.datasets import create_zarr_array
+from ggd_flow.engine.datasets import Dataset, create_zarr_array
 from ggd_flow.engine.stage import InputRef, Stage, placeholder_stage
-from ggd_flow.errors import InputDataError
+from ggd_flow.errors import CatalogError, InputDataError
+
+THREADS_GIVEN: list[int] = []
 
 
 def _record(ctx) -> None:
@@ -58,6 +65,33 @@ def total_inputs(ctx):
     return [InputRef("doubled", seq) for seq in ctx.catalog.sequences]
 
 
+class NumbersTextDataset(Dataset):
+    """A pipeline's own dataset type: whole numbers, one a line."""
+
+    type_name = "numbers_text"
+
+    def load(self):
+        return [int(line) for line in self.filepath.read_text().split()]
+
+    def save(self, data) -> None:
+        self.filepath.parent.mkdir(parents=True, exist_ok=True)
+        self.filepath.write_text("".join(f"{int(v)}\n" for v in data))
+
+
+DATASET_TYPES = {NumbersTextDataset.type_name: NumbersTextDataset}
+
+
+def check_sequence(name, entry, folder):
+    frames = entry.get("frames", 5)
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames <= 0:
+        raise CatalogError(f"sequence '{name}': 'frames' must be a positive whole number, got {frames!r}")
+    return entry
+
+
+def set_threads(count):
+    THREADS_GIVEN.append(count)
+
+
 def load_stages():
     return {
         "make": Stage(name="make", version="1", outputs=("numbers",), params=("make",), reads_sequence_config=True, run=run_make),
@@ -71,8 +105,8 @@ def load_stages():
 CATALOG = """
 pipeline: fake_stages
 sequences:
-  alpha: {source: toy, frames: 5}
-  beta: {source: toy, frames: 3}
+  alpha: {frames: 5}
+  beta: {frames: 3}
 datasets:
   numbers: {type: zarr, filepath: "numbers/{seq}.zarr"}
   doubled: {type: zarr, filepath: "doubled/{seq}.zarr"}

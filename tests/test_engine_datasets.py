@@ -43,31 +43,17 @@ def test_parquet_round_trip_with_metadata(tmp_path):
     assert pq.read_schema(ds.filepath).metadata[b"mean_J"] == b"0.5"
 
 
-def test_tum_trajectory_round_trip(tmp_path):
-    from ggd_flow.geometry import pose_from_tum
-
-    rows = np.array([[0.0, 1, 2, 3, 0, 0, 0, 1], [0.5, 1, 2, 4, 0, 0, np.sin(0.3), np.cos(0.3)]])
-    ds = d.TumTrajectoryDataset(tmp_path / "traj.txt")
-    ds.save((rows[:, 0], pose_from_tum(rows[:, 1:])))
-    stamps, poses = ds.load()
-    assert np.allclose(stamps, rows[:, 0]) and np.allclose(poses, pose_from_tum(rows[:, 1:]), atol=1e-6)
-
-
-def test_json_torch_ply_images(tmp_path):
+def test_json_and_images(tmp_path):
     js = d.JsonDataset(tmp_path / "x.json")
     js.save({"a": np.float32(1.5), "b": np.arange(2)})
     assert js.load() == {"a": 1.5, "b": [0, 1]}
-    tt = d.TorchDataset(tmp_path / "m.pt")
-    import torch
-
-    tt.save({"w": torch.ones(2), "name": "x"})
-    assert tt.load()["name"] == "x"
-    ply = d.PlyDataset(tmp_path / "g.ply")
-    ply.save({"x": np.arange(4.0), "opacity": np.full(4, 0.5)})
-    assert np.allclose(ply.load()["opacity"], 0.5) and list(ply.load()) == ["x", "opacity"]
     images = d.ImageFolderDataset(tmp_path / "imgs")
     images.save([np.zeros((4, 5, 3), np.uint8), np.full((4, 5), 7, np.uint8)])
     assert [p.name for p in images.load()] == ["00000.png", "00001.png"]
+
+
+def test_the_engine_knows_only_generic_types():
+    assert sorted(d.DATASET_TYPES) == ["image_folder", "json", "parquet", "zarr"]
 
 
 @pytest.mark.parametrize(

@@ -53,7 +53,7 @@ def test_parameter_change_reruns_exactly_downstream(fake_catalog):
 def test_per_sequence_param_affects_only_that_sequence(fake_catalog, tmp_path):
     run(make_pipeline(fake_catalog))
     extra = tmp_path / "extra.yaml"
-    extra.write_text("extend: true\nsequences:\n  beta: {source: toy, frames: 3, params: {double: {factor: 5}}}\n")
+    extra.write_text("extend: true\nsequences:\n  beta: {frames: 3, params: {double: {factor: 5}}}\n")
     plan, _ = make_pipeline(fake_catalog, extra=[extra]).plan()
     assert [s.key for s in plan] == [("double", "beta"), ("total", None)]
 
@@ -61,7 +61,7 @@ def test_per_sequence_param_affects_only_that_sequence(fake_catalog, tmp_path):
 def test_sequence_entry_change_reruns_reader(fake_catalog, tmp_path):
     run(make_pipeline(fake_catalog))
     extra = tmp_path / "extra.yaml"
-    extra.write_text("extend: true\nsequences:\n  alpha: {source: toy, frames: 6}\n")
+    extra.write_text("extend: true\nsequences:\n  alpha: {frames: 6}\n")
     plan, _ = make_pipeline(fake_catalog, extra=[extra]).plan()
     assert [s.key for s in plan] == [("make", "alpha"), ("double", "alpha"), ("total", None)]
     assert plan[0].reasons == ["sequence entry changed"]
@@ -69,7 +69,7 @@ def test_sequence_entry_change_reruns_reader(fake_catalog, tmp_path):
 
 def test_extra_catalog_replaces_sequences_unless_extend(fake_catalog, tmp_path):
     extra = tmp_path / "extra.yaml"
-    extra.write_text("sequences:\n  gamma: {source: toy, frames: 2}\n")
+    extra.write_text("sequences:\n  gamma: {frames: 2}\n")
     assert list(make_pipeline(fake_catalog, extra=[extra]).catalog.sequences) == ["gamma"]
 
 
@@ -152,9 +152,11 @@ def test_manifest_records_provenance(fake_catalog):
 @pytest.mark.parametrize(
     "text, message",
     [
-        ("sequences:\n  bad: {path: /x}\n", "sequence 'bad'.*'source' is None"),
-        ("sequences:\n  bad: {source: tum}\n", "sequence 'bad'.*needs 'path:'"),
-        ("sequences:\n  'a/b': {source: toy}\n", "sequence 'a/b'"),
+        ("sequences:\n  bad: {frames: 0}\n", r"bad\.yaml: sequence 'bad': 'frames' must be a positive whole number, got 0"),
+        ("sequences:\n  bad: [1]\n", "sequence 'bad' in .*bad.yaml must be a mapping"),
+        ("sequences:\n  bad: {params: 3}\n", "sequence 'bad'.*'params' must be a mapping"),
+        ("datasets:\n  trajectory: {type: tum_trajectory, filepath: t.txt}\n", "unknown type 'tum_trajectory'; known types: .*numbers_text"),
+        ("sequences:\n  'a/b': {frames: 1}\n", "sequence 'a/b'"),
         ("datasets:\n  numbers: {type: hdf5, filepath: x}\n", "dataset 'numbers'.*unknown type 'hdf5'"),
         ("params:\n  double: {factor: '${nope.key}'}\n", "double.factor.*nope.key"),
         ("stuff: 1\n", "unknown section"),
@@ -167,6 +169,30 @@ def test_bad_catalog_names_entry(fake_catalog, tmp_path, text, message):
     extra.write_text(text)
     with pytest.raises(CatalogError, match=message):
         make_pipeline(fake_catalog, extra=[extra])
+
+
+def test_the_pipeline_module_supplies_the_domain(fake_catalog, tmp_path):
+    """Sequence checks, dataset types and thread settings come from the pipeline module's hooks."""
+    import fake_stages
+
+    extra = tmp_path / "extra.yaml"
+    extra.write_text("datasets:\n  listing: {type: numbers_text, filepath: listing.txt}\n")
+    pipeline = make_pipeline(fake_catalog, extra=[extra])
+    assert pipeline.catalog.sequences["alpha"] == {"frames": 5}  # no source kind needed
+    listing = pipeline.catalog.dataset("listing", None)
+    listing.save([3, 1])
+    assert isinstance(listing, fake_stages.NumbersTextDataset) and listing.load() == [3, 1]
+    fake_stages.THREADS_GIVEN.clear()
+    pipeline.execute(("make", "alpha"))
+    pipeline.execute(("make", "beta"), threads=3)
+    assert fake_stages.THREADS_GIVEN == [3]
+
+
+def test_unknown_pipeline_module_is_a_catalog_error(tmp_path):
+    path = tmp_path / "catalog.yaml"
+    path.write_text("pipeline: no_such_pipeline_module\n")
+    with pytest.raises(CatalogError, match="pipeline module 'no_such_pipeline_module'.*cannot be imported"):
+        load_catalog([path])
 
 
 def test_bad_override_is_rejected(fake_catalog):

@@ -10,6 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from ggd_flow.io.poses import POSE_COLUMNS
+
 from ggd_flow.engine.catalog import load_catalog
 from ggd_flow.engine.parallel import run_sequential
 from ggd_flow.engine.runner import Pipeline, StepFailed
@@ -37,7 +39,7 @@ def run_ingest(ctx):
     ctx.save("frames_index", pd.DataFrame({"index": np.arange(FRAMES), "timestamp": timestamps, "source_file": ["f.png"] * FRAMES}))
     if ctx.seq == WITH_GT:
         table = {"index": np.arange(FRAMES), "timestamp": timestamps}
-        table.update(dict(zip(evaluate.POSE_COLUMNS, pose_to_tum(poses).T)))
+        table.update(dict(zip(POSE_COLUMNS, pose_to_tum(poses).T)))
         ctx.save("gt_poses", pd.DataFrame(table))
     return {"frames": FRAMES}
 

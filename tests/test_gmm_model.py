@@ -1,4 +1,5 @@
-"""GMM model: shapes, input checks, gradients, streaming == reference, causality."""
+"""GMM model: the paper's equations against independent formulas, shapes, input checks, gradients,
+streaming == reference, causality."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import pytest
 import torch
 
 from ggd_flow.errors import InputDataError
-from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream, sine_positions
-from ggd_flow.motion.train import queue_indices
+from ggd_flow.motion.clips import queue_indices
+from ggd_flow.motion.cue_encoding import GMM_FRAME_FLOOR
+from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream, cross_attention, enhance, sine_positions
 
 TINY = GMMConfig(feature_dim=6, cue_channels=2, queue_length=3, model_dim=8, heads=2, ffn_hidden=8, dropout=0.0)
 GRID = (3, 4)
@@ -54,6 +56,73 @@ def randomised(model: GMM) -> GMM:
         for name in ("slot_keys", "slot_values"):
             getattr(model, name).normal_()
     return model.eval()
+
+
+def test_cross_attention_is_per_head_softmax_attention():
+    """Against the attention written out: per head, softmax(Q K^T / sqrt(d)) V with an explicit exp."""
+    generator = torch.Generator().manual_seed(0)
+    heads, dim = 2, 6
+    queries, keys, values = (torch.randn(shape, generator=generator, dtype=torch.float64)
+                             for shape in ((3, 5, dim), (3, 7, dim), (3, 7, dim)))
+    split = dim // heads
+    expected = torch.zeros_like(queries)
+    for b in range(3):
+        for h in range(heads):
+            channels = slice(h * split, (h + 1) * split)
+            q, k, v = queries[b, :, channels], keys[b, :, channels], values[b, :, channels]
+            scores = torch.exp(q @ k.T / split**0.5)  # [5, 7]
+            expected[b, :, channels] = (scores / scores.sum(dim=1, keepdim=True)) @ v
+    assert torch.allclose(cross_attention(queries, keys, values, heads), expected, atol=1e-12)
+    # One queued position: the softmax is 1, the output is its value for every query.
+    single = cross_attention(queries, keys[:, :1], values[:, :1], heads)
+    assert torch.allclose(single, values[:, :1].expand_as(queries), atol=1e-12)
+
+
+def test_enhance_is_the_papers_modulation():
+    generator = torch.Generator().manual_seed(1)
+    attended = torch.randn(2, 3, 4, 8, generator=generator, dtype=torch.float64)
+    alpha = 0.37
+    ones, zeros = torch.ones_like(attended), torch.zeros_like(attended)
+    assert torch.allclose(enhance(attended, ones, zeros, alpha), (1 + alpha) * attended, atol=1e-15)
+    assert torch.allclose(enhance(attended, zeros, ones, alpha), (1 - alpha) * attended, atol=1e-15)
+    assert torch.equal(enhance(attended, zeros, zeros, alpha), attended)
+    dynamic, static = (torch.rand(attended.shape, generator=generator, dtype=torch.float64) for _ in range(2))
+    numbers = zip(attended.flatten().tolist(), dynamic.flatten().tolist(), static.flatten().tolist())
+    expected = torch.tensor([f * (1 + alpha * d) * (1 - alpha * s) for f, d, s in numbers], dtype=torch.float64)
+    assert torch.allclose(enhance(attended, dynamic, static, alpha).flatten(), expected, atol=1e-12)
+
+
+def test_head_applies_the_enhancer_to_the_attended_map():
+    """With D = 1 and S = 0 (saturated heads), the model equals an enhancer-free copy whose attended
+    map is scaled by (1 + alpha): the head uses enhance() on F_attn, nothing else."""
+    torch.manual_seed(5)
+    model = randomised(GMM(TINY)).double()
+    plain = GMM(dataclasses.replace(TINY, use_enhancer=False)).double().eval()
+    plain.load_state_dict({k: v for k, v in model.state_dict().items() if k in plain.state_dict()})
+    alpha = 0.3
+    with torch.no_grad():
+        model.alpha.fill_(alpha)
+        for head, bias in ((model.dynamic_head, 60.0), (model.static_head, -60.0)):
+            head.weight.zero_()
+            head.bias.fill_(bias)
+        plain.attn_out.weight.mul_(1 + alpha)
+        plain.attn_out.bias.mul_(1 + alpha)
+    features, cues = random_inputs(TINY, frames=4, dtype=torch.float64)
+    queue, queue_cue = features[None, :3], cues[None, :3]
+    with torch.no_grad():
+        assert torch.allclose(model(features[3:], queue, cues[3:], queue_cue), plain(features[3:], queue, cues[3:], queue_cue),
+                              atol=1e-10)
+
+
+def test_cue_encoding_is_the_documented_formula():
+    """g(c) = [sign(c) log(1 + |c| / cue_scale), sign(r) log(1 + |r|)] with r = c / (mean_frame |c| + floor)."""
+    model = GMM(TINY)
+    cue = torch.randn(2, 3, 4, 2, dtype=torch.float64) * 3
+    magnitude = torch.sqrt((cue**2).sum(dim=-1, keepdim=True))
+    relative = cue / (magnitude.mean(dim=(1, 2), keepdim=True) + GMM_FRAME_FLOOR)
+    expected = torch.cat([torch.sign(cue) * torch.log(1 + cue.abs() / TINY.cue_scale),
+                          torch.sign(relative) * torch.log(1 + relative.abs())], dim=-1)
+    assert torch.allclose(model.transform_cue(cue), expected, atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -13,6 +13,8 @@ import zarr
 from ggd_flow.engine.catalog import load_catalog
 from ggd_flow.engine.parallel import run_sequential
 from ggd_flow.engine.runner import Pipeline, StepFailed
+from ggd_flow.errors import CatalogError
+from ggd_flow.motion.postprocess import describe_rule
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAIN = [
@@ -92,12 +94,26 @@ def test_masks_artifact_matches_frames(trained):
     attrs = dict(masks.attrs)
     assert attrs["queue_length"] == 3 and attrs["model"] == "trained" and len(attrs["model_sha256"]) == 64
     assert attrs["dilation_radius"] == 2 and attrs["causal"] is True and attrs["pixel_refiner"] is True
+    assert attrs["threshold_rule"] == describe_rule()  # derived from the post-processing constants
 
 
 def test_second_run_is_a_noop_and_params_invalidate(trained):
     assert run(pipeline(trained, TRAIN + ["masks.model=trained"]), stage="masks") == []
     steps = run(pipeline(trained, TRAIN + ["masks.model=trained", "gmm.steps=6"]), stage="masks", seqs=["toy_walker_ci"])
     assert steps == [("gmm_train", None), ("masks", "toy_walker_ci")]
+
+
+def test_unknown_keys_of_the_masks_and_gmm_blocks_are_named(trained, tmp_path):
+    """A catalog file's key no config knows fails, naming it (--params already refuses unknown keys)."""
+    overlay = tmp_path / "typo.yaml"
+    overlay.write_text("extend: true\nparams:\n  masks:\n    dilation: 3\n  gmm:\n    stepz: 3\n")
+    data_dir = tmp_path / "data"
+    shutil.copytree(trained, data_dir)
+    p = Pipeline(load_catalog([ROOT / "catalog.yaml", ROOT / "catalogs" / "ci.yaml", overlay], TRAIN, data_dir))
+    with pytest.raises(CatalogError, match=r"unknown key\(s\) \['dilation'\] in params.masks"):
+        p.plan(stage="masks")
+    with pytest.raises(StepFailed, match=r"unknown key\(s\) \['stepz'\] in params.gmm"):
+        run(p, only="gmm_train", force=True)
 
 
 def test_model_for_other_features_is_refused(trained, tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,24 +12,27 @@ import torch
 from ggd_flow.errors import CatalogError, GGDError
 from ggd_flow.motion.gmm import GMM, GMMConfig
 from ggd_flow.motion.infer import ModelMismatchError, check_compatible, evaluate_gmm, load_gmm, predict_sequence
-from ggd_flow.motion.train import (
-    TrainConfig,
-    TrainingSequence,
+from ggd_flow.motion.clips import (
     augment_clip,
-    bce_loss,
-    combined_loss,
-    dice_loss,
-    l1_loss,
-    model_config_from_params,
     clip_frames,
     fed_back_prior,
     perturbed_prior,
     queue_indices,
     read_clip,
     sample_batch,
-    train_gmm,
+)
+from ggd_flow.motion.fit import ResumeFile, fit_motion_model
+from ggd_flow.motion.losses import bce_loss, combined_loss, dice_loss, l1_loss
+from ggd_flow.motion.train import train_gmm
+from ggd_flow.motion.training_config import GMMTrainingParams, TrainConfig
+from ggd_flow.motion.training_data import (
+    TrainingSequence,
+    check_feature_attributes,
+    check_split,
+    load_training_sequence,
 )
 
+ROOT = Path(__file__).resolve().parents[1]
 TINY = GMMConfig(feature_dim=4, cue_channels=2, queue_length=2, model_dim=16, heads=2, ffn_hidden=16, dropout=0.0)
 FAST = TrainConfig(steps=40, batch_size=4, lr=1e-2, eval_every=20, patience=10, target_scale=1.0)
 
@@ -207,13 +211,98 @@ def test_nothing_moving_gives_empty_masks():
     assert all(m.any() for m in moving)
 
 
-def test_model_config_from_catalog_params():
-    config = model_config_from_params({"use_cue": False, "queue_length": 4, "lr": 0.1, "train_sequences": []}, 128)
+SPLIT = {"train_sequences": ["a"], "val_sequences": ["b"]}
+
+
+def test_gmm_block_is_sorted_into_its_sections():
+    params = GMMTrainingParams.from_params({**SPLIT, "use_cue": False, "queue_length": 4, "lr": 0.1, "refine": True,
+                                            "refiner": {"width": 8, "dilations": [1, 3]}, "refiner_training": {"steps": 5}})
+    config = params.model_config(128)
     assert config.cue_channels == 0 and config.queue_length == 4 and config.feature_dim == 128
+    assert params.training == TrainConfig(lr=0.1) and params.train_sequences == ("a",)
+    assert params.refiner.width == 8 and params.refiner.dilations == (1, 3) and params.refiner_training.steps == 5
+    assert params.datasets == ("features", "flow", "gt_masks", "frames") and not params.uses_dense_flow
+    defaults = GMMTrainingParams.from_params(SPLIT)  # defaults live in the dataclasses, not in the stage
+    assert defaults.use_cue and defaults.val_dilation_radius == 2 and defaults.model_config(4) == GMMConfig(feature_dim=4)
+
+
+def test_gmm_block_names_unknown_and_bad_keys():
+    with pytest.raises(CatalogError, match=r"unknown key\(s\) \['bogus'\] in params.gmm"):
+        GMMTrainingParams.from_params({**SPLIT, "bogus": 1})
+    with pytest.raises(CatalogError, match=r"unknown key\(s\) \['widht'\] in params.gmm.refiner"):
+        GMMTrainingParams.from_params({**SPLIT, "refiner": {"widht": 8}})
+    with pytest.raises(CatalogError, match=r"unknown key\(s\) \['model'\]"):
+        GMMTrainingParams.from_params({**SPLIT, "model": {}})
     with pytest.raises(CatalogError, match="gmm parameters"):
-        model_config_from_params({"model_dim": 10, "heads": 4}, 128)
-    assert TrainConfig.from_params({"steps": 7, "bogus": 1}).steps == 7
+        GMMTrainingParams.from_params({**SPLIT, "model_dim": 10, "heads": 4}).model_config(128)
+    with pytest.raises(CatalogError, match="gmm parameters"):
+        GMMTrainingParams.from_params({"train_sequences": ["a"]})
     with pytest.raises(CatalogError, match="gmm.lr is 'fast'"):
-        TrainConfig.from_params({"lr": "fast"})
+        GMMTrainingParams.from_params({**SPLIT, "lr": "fast"})
+    with pytest.raises(CatalogError, match="gmm.use_cue"):
+        GMMTrainingParams.from_params({**SPLIT, "use_cue": "yes"})
     with pytest.raises(CatalogError, match="gmm.steps"):
         TrainConfig(steps=0)
+
+
+@pytest.mark.parametrize("extra", [[], ["davis.yaml"], ["ci.yaml"], ["davis.yaml", "more_toy.yaml"]])
+def test_every_catalog_gmm_block_parses(extra):
+    from ggd_flow.engine.catalog import load_catalog
+
+    catalog = load_catalog([ROOT / "catalog.yaml"] + [ROOT / "catalogs" / name for name in extra])
+    params = GMMTrainingParams.from_params(catalog.params_for(None)["gmm"])
+    check_split(params.train_sequences, params.val_sequences, catalog.sequences)
+    assert params.refine and params.training.grad_clip == 1.0 and params.refiner_training.grad_clip == 0.0
+
+
+def test_split_and_feature_checks_name_the_problem():
+    assert check_split(("a",), ["b"], ["a", "b", "c"]) == (["a"], ["b"])
+    with pytest.raises(CatalogError, match=r"name \['x'\], which are not in the catalog"):
+        check_split(["a"], ["x"], ["a", "b"])
+    with pytest.raises(CatalogError, match=r"disjoint \(shared: \['a'\]\)"):
+        check_split(["a"], ["a", "b"], ["a", "b"])
+    attrs = {"a": {"backbone": "alike-n", "patch_size": 14}, "b": {"backbone": "alike-n", "patch_size": 14}}
+    assert check_feature_attributes(attrs, "alike-n") == ("alike-n", 14)
+    with pytest.raises(GGDError, match="features of 'b' are alike-n/16 px but those of 'a' are alike-n/14 px"):
+        check_feature_attributes({**attrs, "b": {"backbone": "alike-n", "patch_size": 16}}, "alike-n")
+    with pytest.raises(GGDError, match="the catalog asks for 'dinov2_vits14'"):
+        check_feature_attributes(attrs, "dinov2_vits14")
+
+
+def test_load_training_sequence_reads_what_is_used_and_checks_shapes():
+    source = synthetic_sequence("s", 3, 0)
+    flow = {"cue": source.cue, "residual": np.zeros((3, 16, 24, 2), np.float16), "flow": np.ones((3, 16, 24, 2), np.float16)}
+    frames = np.zeros((3, 16, 24, 3), np.uint8)
+    plain = load_training_sequence("s", source.features, source.masks, flow, synthetic=True, use_cue=False)
+    assert plain.cue is None and plain.frames is None and plain.residual is None and plain.flow is None and plain.synthetic
+    full = load_training_sequence("s", source.features, source.masks, flow, frames, synthetic=False, use_cue=True,
+                                  dense_flow=True)
+    assert full.cue.dtype == np.float32 and full.frames.shape == frames.shape and full.flow.dtype == np.float16
+    with pytest.raises(GGDError, match="sequence 's': features .* disagree on frames, size or patch grid"):
+        load_training_sequence("s", source.features, source.masks, flow, frames[:, :8], synthetic=False, use_cue=True)
+
+
+def test_fit_keeps_a_resume_file_and_ignores_one_of_other_settings(tmp_path):
+    train = [synthetic_sequence("a", 24, 0), synthetic_sequence("b", 24, 1)]
+    val = [synthetic_sequence("v", 12, 2)]
+    block = {"train_sequences": ["a", "b"], "val_sequences": ["v"], **{k: getattr(TINY, k) for k in
+             ("queue_length", "model_dim", "heads", "ffn_hidden", "dropout")}, "steps": 20, "batch_size": 4, "lr": 1e-2,
+             "eval_every": 10, "patience": 10, "target_scale": 1.0, "val_dilation_radius": 0}
+    params = GMMTrainingParams.from_params(block)
+    resume = ResumeFile.next_to(tmp_path / "models" / "gmm.pt")
+    flow_attrs = {"preset": "medium", "ego_motion": "homography"}
+    checkpoint, summary = fit_motion_model(params, train, val, "test", 4, flow_attrs, resume, log=lambda _: None)
+    assert resume.path == tmp_path / "models" / "gmm.resume.pt" and resume.load()["step"] == 20
+    assert checkpoint["flow"]["preset"] == "medium" and checkpoint["flow"]["dis_patch_size"] is None
+    assert checkpoint["split"] == {"train": ["a", "b"], "val": ["v"]} and summary["steps"] == 20
+    lines: list[str] = []
+    again, _ = fit_motion_model(params, train, val, "test", 4, flow_attrs, resume, log=lines.append)
+    assert any("resuming from" in line and "at step 20" in line for line in lines)
+    for key, value in checkpoint["state_dict"].items():
+        assert torch.equal(value, again["state_dict"][key]), key
+    lines.clear()
+    other = GMMTrainingParams.from_params({**block, "lr": 5e-3})
+    fit_motion_model(other, train, val, "test", 4, flow_attrs, resume, log=lines.append)
+    assert any("ignoring" in line and "other settings" in line for line in lines)
+    resume.discard()
+    assert resume.load() is None

@@ -8,12 +8,16 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy.ndimage import distance_transform_edt
+from skimage.morphology import disk as skimage_disk
 
 from ggd_flow.metrics.masks import (
+    BOUNDARY_THRESHOLD,
     FRAME_COLUMNS,
     boundary_f_measure,
     boundary_precision_recall,
     boundary_tolerance,
+    dilate,
+    disk,
     jaccard,
     mask_boundary,
     sequence_scores,
@@ -54,6 +58,7 @@ def test_boundary_is_seg2bmap():
 
 
 def test_boundary_tolerance():
+    assert BOUNDARY_THRESHOLD == 0.008  # DAVIS 2016's bound_th
     assert boundary_tolerance((480, 854)) == 8  # ceil(0.008 * 979.6)
     assert boundary_tolerance((180, 320)) == 3
     assert boundary_tolerance((180, 320), bound_th=5) == 5
@@ -136,3 +141,25 @@ def test_davis_annotation_against_itself_and_an_eroded_copy():
     # but not within 1 pixel.
     assert boundary_f_measure(eroded, gt) > 0.95
     assert boundary_f_measure(eroded, gt, bound_th=1) < 0.5
+
+
+def test_disk_matches_skimage_and_dilation_radius():
+    for radius in range(5):
+        np.testing.assert_array_equal(disk(radius), skimage_disk(radius))
+    point = np.zeros((11, 11), bool)
+    point[5, 5] = True
+    assert dilate(point, 0).sum() == 1
+    grown = dilate(point, 2)
+    assert grown.sum() == 13 and grown[5, 7] and grown[6, 6] and not grown[7, 7]
+
+
+def test_metrics_import_no_algorithm_package():
+    """One direction only: motion scores with metrics (and dilates with its disk), metrics imports no motion."""
+    import ast
+
+    from conftest import ROOT
+
+    for path in (ROOT / "ggd_flow" / "metrics").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            assert not any(n.startswith(("ggd_flow.motion", "ggd_flow.tracking", "ggd_flow.features")) for n in names), (path, names)

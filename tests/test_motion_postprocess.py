@@ -1,19 +1,18 @@
-"""Otsu, the nothing-moving rule, disk dilation and the classical probability (ggd_flow.motion.postprocess)."""
+"""Otsu, the nothing-moving rule, the decoding with dilation and the classical probability (ggd_flow.motion.postprocess)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from skimage.filters import threshold_otsu
-from skimage.morphology import disk as skimage_disk
 
+from ggd_flow.metrics.masks import dilate
 from ggd_flow.motion.flow import cue_scale
 from ggd_flow.motion.postprocess import (
     BinarizeConfig,
     binarize,
     classical_motion_prob,
-    dilate,
-    disk,
+    describe_rule,
     otsu_split,
     otsu_threshold,
 )
@@ -50,14 +49,10 @@ def test_otsu_on_constant_and_bimodal_maps():
         otsu_threshold(np.zeros(5))
 
 
-def test_disk_matches_skimage_and_dilation_radius():
-    for radius in range(5):
-        np.testing.assert_array_equal(disk(radius), skimage_disk(radius))
-    point = np.zeros((11, 11), bool)
-    point[5, 5] = True
-    assert dilate(point, 0).sum() == 1
-    grown = dilate(point, 2)
-    assert grown.sum() == 13 and grown[5, 7] and grown[6, 6] and not grown[7, 7]
+def test_rule_description_follows_the_constants():
+    assert describe_rule() == ("Otsu per frame on prob (256 bins); empty when max(prob) < 0.5 or the Otsu class "
+                               "means differ by < 0.2 (ggd_flow.motion.postprocess.binarize)")
+    assert "max(prob) < 0.7" in describe_rule(BinarizeConfig(min_peak=0.7))
 
 
 @pytest.mark.parametrize(

@@ -13,18 +13,11 @@ from ggd_flow.errors import CatalogError
 from ggd_flow.motion.flow import cue_scale
 from ggd_flow.motion.gmm import GMM, GMMConfig
 from ggd_flow.motion.infer import ModelMismatchError, evaluate_gmm, load_refiner, predict_sequence
-from ggd_flow.motion.refine import (
-    MaskRefiner,
-    RefinerConfig,
-    RefinerTrainConfig,
-    pixel_inputs,
-    sample_crops,
-    sequence_logits,
-    train_refiner,
-    unrolled_logits,
-    warp_previous,
-)
-from ggd_flow.motion.train import TrainConfig, TrainingSequence
+from ggd_flow.motion.cue_encoding import REFINER_FRAME_FLOOR
+from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, encode_residual, pixel_inputs, warp_previous
+from ggd_flow.motion.refine_train import sample_crops, sequence_logits, train_refiner, unrolled_logits
+from ggd_flow.motion.training_config import RefinerTrainConfig, TrainConfig
+from ggd_flow.motion.training_data import TrainingSequence
 
 MEMORY = RefinerConfig(use_previous=True)  # the default refiner plus its memory input
 
@@ -88,6 +81,15 @@ def test_wrong_inputs_are_refused_by_name():
         RefinerTrainConfig(lr="fast")
     with pytest.raises(CatalogError, match=r"unknown key\(s\) \['step'\] in params.gmm.refiner_training"):
         RefinerTrainConfig.from_dict({"step": 3})
+
+
+def test_residual_encoding_is_the_documented_formula():
+    """[sign(r) log(1 + |r|), |r| / (mean_frame |r| + floor)]: the refiner's own constants (see cue_encoding)."""
+    residual = torch.randn(2, 2, 5, 6, dtype=torch.float64) * 2
+    magnitude = torch.sqrt((residual**2).sum(dim=1, keepdim=True))
+    expected = torch.cat([torch.sign(residual) * torch.log(1 + residual.abs()),
+                          magnitude / (magnitude.mean(dim=(2, 3), keepdim=True) + REFINER_FRAME_FLOOR)], dim=1)
+    assert torch.allclose(encode_residual(residual), expected, atol=1e-12)
 
 
 def test_gradcheck_through_every_input():

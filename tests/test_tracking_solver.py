@@ -356,6 +356,22 @@ def test_schur_step_equals_dense_normal_equations_without_lm(seed):
     torch.testing.assert_close(step.depth_information, depth_block, atol=1e-9, rtol=1e-9)
 
 
+def test_step_linearised_in_edge_chunks_equals_one_chunk(monkeypatch):
+    """The step builds its normal equations over chunks of edges (memory bound): the chunking changes nothing."""
+    import ggd_flow.tracking.bundle_adjustment as ba
+
+    poses, depth, rays, graph, prior = small_problem(0, count=4)
+    fixed = torch.tensor([True, False, False, False])
+    args = (poses, depth, rays, INTRINSICS, graph, fixed, 2.0, MIN_DEPTH, Damping(), prior, torch.tensor([[0, 1], [1, 2]]), 0.2)
+    whole = gauss_newton_step(*args)
+    monkeypatch.setattr(ba, "EDGE_CHUNK", 5)
+    assert graph.source.numel() > 2 * ba.EDGE_CHUNK
+    chunked = gauss_newton_step(*args)
+    torch.testing.assert_close(chunked.pose_update, whole.pose_update, atol=1e-10, rtol=1e-9)
+    torch.testing.assert_close(chunked.depth_update, whole.depth_update, atol=1e-10, rtol=1e-9)
+    assert chunked.active_edges == whole.active_edges
+
+
 def test_schur_step_with_lm_damps_the_reduced_diagonal():
     """lm > 0: the dense reference eliminates the depths itself and damps diag(S) the same way."""
     poses, depth, rays, graph, prior = small_problem(2, count=4)

@@ -3,8 +3,11 @@
 The catalog has three sections: ``sequences`` (name -> source entry), ``datasets`` (name -> type
 and filepath pattern) and ``params`` (stage parameters). Extra files are merged over the default
 one: ``datasets`` and ``params`` merge key by key; ``sequences`` is replaced unless the extra file
-says ``extend: true``. Relative paths in a sequence entry are resolved against the folder of the
-file that declares it; relative dataset filepaths are resolved against the data directory.
+says ``extend: true``. Relative dataset filepaths are resolved against the data directory.
+
+The catalog knows nothing of the domain: the pipeline module (``pipeline:``, default ``stages``)
+checks each sequence entry (making its relative paths absolute against the folder of the file that
+declares it) and adds its dataset types; see :mod:`ggd_flow.engine.hooks`.
 """
 
 from __future__ import annotations
@@ -19,10 +22,10 @@ from typing import Any
 
 import yaml
 
-from ggd_flow.engine.datasets import DATASET_TYPES, Dataset
+from ggd_flow.engine.datasets import Dataset
+from ggd_flow.engine.hooks import PipelineHooks, pipeline_hooks
 from ggd_flow.errors import CatalogError
 
-SOURCE_KINDS = ("tum", "bonn", "wildslam", "images", "video", "davis", "toy")
 SECTIONS = ("sequences", "datasets", "params", "extend", "pipeline")
 _REFERENCE = re.compile(r"\$\{([^}]+)\}")
 _SEQ_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -133,35 +136,27 @@ def _read_yaml(path: Path) -> dict:
     return data
 
 
-def _check_sequence(name: str, entry: Any, origin: Path) -> dict:
+def _check_sequence(name: str, entry: Any, origin: Path, hooks: PipelineHooks) -> dict:
     where = f"sequence '{name}' in {origin}"
     if not _SEQ_NAME.match(str(name)):
         raise CatalogError(f"{where}: names may use letters, digits, '_', '-' and '.', and start with a letter or digit")
     if not isinstance(entry, dict):
-        raise CatalogError(f"{where} must be a mapping with at least 'source:'")
-    source = entry.get("source")
-    if source not in SOURCE_KINDS:
-        raise CatalogError(f"{where}: 'source' is {source!r}; it must be one of {', '.join(SOURCE_KINDS)}")
-    entry = dict(entry)
-    if source != "toy" and not entry.get("path"):
-        raise CatalogError(f"{where}: source '{source}' needs 'path:' (the folder or file to read)")
+        raise CatalogError(f"{where} must be a mapping")
     if "params" in entry and not isinstance(entry["params"], dict):
         raise CatalogError(f"{where}: 'params' must be a mapping of parameter overrides")
-    if entry.get("path"):
-        path = Path(os.path.expanduser(str(entry["path"])))
-        entry["path"] = str(path if path.is_absolute() else (origin.parent / path).resolve())
-    if isinstance(entry.get("camera"), str) and entry["camera"].endswith((".yaml", ".yml")):
-        camera = Path(os.path.expanduser(entry["camera"]))
-        entry["camera"] = str(camera if camera.is_absolute() else (origin.parent / camera).resolve())
-    return entry
+    try:
+        return hooks.sequence_entry(name, entry, origin.parent)
+    except CatalogError as exc:
+        raise CatalogError(f"{origin}: {exc}") from None
 
 
-def _check_dataset(name: str, entry: Any, origin: Path) -> dict:
+def _check_dataset(name: str, entry: Any, origin: Path, hooks: PipelineHooks) -> dict:
     where = f"dataset '{name}' in {origin}"
     if not isinstance(entry, dict) or "filepath" not in entry or "type" not in entry:
         raise CatalogError(f"{where} must be a mapping with 'type:' and 'filepath:'")
-    if entry["type"] not in DATASET_TYPES:
-        raise CatalogError(f"{where}: unknown type {entry['type']!r}; known types: {', '.join(sorted(DATASET_TYPES))}")
+    if entry["type"] not in hooks.dataset_types:
+        known = ", ".join(sorted(hooks.dataset_types))
+        raise CatalogError(f"{where}: unknown type {entry['type']!r}; known types: {known} (pipeline '{hooks.module}')")
     return dict(entry)
 
 
@@ -189,6 +184,11 @@ class Catalog:
     spec: CatalogSpec
     pipeline: str = "stages"
     """Module whose ``load_stages()`` gives the stages (``pipeline:`` in the catalog)."""
+
+    @property
+    def hooks(self) -> PipelineHooks:
+        """What the pipeline module contributes: stages, dataset types, sequence check, thread hook."""
+        return pipeline_hooks(self.pipeline)
 
     def select_sequences(self, patterns: list[str] | None) -> list[str]:
         """Sequence names matching any of the glob patterns (all when none given)."""
@@ -225,7 +225,7 @@ class Catalog:
         if not path.is_absolute():
             path = self.data_dir / path
         options = {k: v for k, v in entry.items() if k not in ("type", "filepath")}
-        return DATASET_TYPES[entry["type"]](path, options)
+        return self.hooks.dataset_types[entry["type"]](path, options)
 
     # Set by load_catalog; kept apart so per-sequence params merge before references resolve.
     _raw_params: dict = field(default_factory=dict, repr=False)
@@ -242,20 +242,22 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
     sequences: dict[str, dict] = {}
     datasets: dict[str, dict] = {}
     raw_params: dict = {}
+    contents = [_read_yaml(path) for path in files]
     pipeline = "stages"
-    for index, path in enumerate(files):
-        data = _read_yaml(path)
+    for data in contents:
         pipeline = str(data.get("pipeline", pipeline))
+    hooks = pipeline_hooks(pipeline)
+    for index, (path, data) in enumerate(zip(files, contents)):
         seqs = data.get("sequences") or {}
         if not isinstance(seqs, dict):
             raise CatalogError(f"catalog file {path}: 'sequences' must be a mapping of name -> entry")
-        checked = {str(name): _check_sequence(str(name), entry, path) for name, entry in seqs.items()}
+        checked = {str(name): _check_sequence(str(name), entry, path, hooks) for name, entry in seqs.items()}
         if index == 0 or data.get("extend", False):
             sequences.update(checked)
         elif "sequences" in data:
             sequences = checked
         for name, entry in (data.get("datasets") or {}).items():
-            datasets[str(name)] = _check_dataset(str(name), entry, path)
+            datasets[str(name)] = _check_dataset(str(name), entry, path, hooks)
         params = data.get("params") or {}
         if not isinstance(params, dict):
             raise CatalogError(f"catalog file {path}: 'params' must be a mapping")

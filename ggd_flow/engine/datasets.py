@@ -1,10 +1,12 @@
 """Dataset types of the catalog: one class per on-disk format, with Kedro's contract.
 
+The engine knows the generic formats only (zarr, parquet, JSON, image folders); a pipeline module
+registers its domain formats by subclassing :class:`Dataset` (see :mod:`ggd_flow.engine.hooks`).
 Each dataset knows its ``filepath`` and implements ``load()``, ``save(data)``, ``exists()`` and
 ``describe()``. ``save`` writes to the path the dataset was built with; the engine builds the
 dataset on a temporary path and renames it into place, so ``save`` itself need not be atomic.
 
-Heavy libraries (zarr, pyarrow, pandas, torch, cv2) are imported inside the methods so that the
+Heavy libraries (zarr, pyarrow, pandas, cv2) are imported inside the methods so that the
 CLI starts fast for ``status`` and no-op runs.
 """
 
@@ -17,6 +19,10 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
+
+from ggd_flow.zarr_arrays import create_zarr_array, frame_chunks
+
+__all__ = ["DATASET_TYPES", "Dataset", "ImageFolderDataset", "JsonDataset", "ParquetDataset", "ZarrDataset", "create_zarr_array", "frame_chunks"]
 
 
 @dataclass
@@ -51,7 +57,8 @@ class ZarrDataset(Dataset):
 
     ``load()`` opens it read-only and lazily (zarr ``Array`` or ``Group``). ``save`` takes a numpy
     array or a dict ``{name: array}`` plus optional ``attrs``; stages that stream frame by frame
-    create arrays with :func:`create_zarr_array` on the output path instead.
+    create arrays with :func:`create_zarr_array` (from :mod:`ggd_flow.zarr_arrays`, re-exported
+    here) on the output path instead.
     """
 
     type_name = "zarr"
@@ -96,32 +103,6 @@ class ZarrDataset(Dataset):
         return out
 
 
-def frame_chunks(shape: tuple[int, ...]) -> tuple[int, ...]:
-    """Chunk by frame: one chunk holds one frame (the first axis) in full."""
-    if len(shape) == 0:
-        return ()
-    return (1,) + tuple(int(s) for s in shape[1:]) if len(shape) > 1 else (max(1, int(shape[0])),)
-
-
-def create_zarr_array(path: Path, name: str | None, shape: tuple[int, ...], dtype: Any, attrs: dict | None = None):
-    """Create an empty frame-chunked zarr array to be filled frame by frame.
-
-    ``name=None`` makes the store itself the array (``frames.zarr``); a name creates (or adds to)
-    a group at ``path``.
-    """
-    import zarr
-
-    chunks = frame_chunks(shape)
-    if name is None:
-        array = zarr.create_array(str(path), shape=shape, chunks=chunks, dtype=dtype, zarr_format=3, fill_value=0)
-    else:
-        group = zarr.open_group(str(path), mode="a", zarr_format=3)
-        array = group.create_array(name, shape=shape, chunks=chunks, dtype=dtype, fill_value=0)
-    if attrs:
-        array.attrs.update(attrs)
-    return array
-
-
 class ParquetDataset(Dataset):
     """A table. ``load()`` gives a pandas DataFrame; ``save`` takes a DataFrame, a pyarrow Table or a
     dict of equal-length columns. Key-value ``metadata`` (strings) can be stored in the schema."""
@@ -162,35 +143,6 @@ class ParquetDataset(Dataset):
         return out
 
 
-class TumTrajectoryDataset(Dataset):
-    """A TUM trajectory file ``timestamp tx ty tz qx qy qz qw`` (camera-to-world).
-
-    ``load()`` gives ``(timestamps [N] float64, poses [N, 4, 4] float64)``; ``save`` takes the same.
-    """
-
-    type_name = "tum_trajectory"
-
-    def load(self):
-        from ggd_flow.geometry import pose_from_tum
-
-        rows = np.loadtxt(self.filepath, comments="#", ndmin=2)
-        return rows[:, 0], pose_from_tum(rows[:, 1:8])
-
-    def save(self, data: Any) -> None:
-        from ggd_flow.geometry import pose_to_tum
-
-        timestamps, poses = data
-        rows = np.concatenate([np.asarray(timestamps, np.float64)[:, None], pose_to_tum(poses)], axis=1)
-        self.filepath.parent.mkdir(parents=True, exist_ok=True)
-        np.savetxt(self.filepath, rows, fmt="%.6f", header="timestamp tx ty tz qx qy qz qw (camera-to-world)")
-
-    def describe(self) -> dict:
-        out = super().describe()
-        if self.exists():
-            out["poses"] = len(self.load()[0])
-        return out
-
-
 class JsonDataset(Dataset):
     """A JSON document (dict or list)."""
 
@@ -212,51 +164,6 @@ def _json_default(value: Any):
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"cannot store {type(value).__name__} in JSON")
-
-
-class TorchDataset(Dataset):
-    """A ``torch.save`` file of plain containers and tensors, loaded with ``weights_only=True``."""
-
-    type_name = "torch"
-
-    def load(self):
-        import torch
-
-        return torch.load(self.filepath, map_location="cpu", weights_only=True)
-
-    def save(self, data: Any) -> None:
-        import torch
-
-        self.filepath.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(data, self.filepath)
-
-
-class PlyDataset(Dataset):
-    """A binary little-endian PLY point/Gaussian cloud: ``dict[str, array [N]]`` of float32 properties."""
-
-    type_name = "ply"
-
-    def load(self):
-        with open(self.filepath, "rb") as handle:
-            names, count = [], 0
-            while (line := handle.readline().decode("ascii").strip()) != "end_header":
-                parts = line.split()
-                if parts[:2] == ["element", "vertex"]:
-                    count = int(parts[2])
-                elif parts[:1] == ["property"]:
-                    names.append(parts[2])
-            data = np.frombuffer(handle.read(), dtype=np.float32).reshape(count, len(names))
-        return {name: data[:, i].copy() for i, name in enumerate(names)}
-
-    def save(self, data: dict) -> None:
-        names = list(data)
-        columns = np.stack([np.asarray(data[n], np.float32) for n in names], axis=1)
-        header = ["ply", "format binary_little_endian 1.0", f"element vertex {columns.shape[0]}"]
-        header += [f"property float {n}" for n in names] + ["end_header", ""]
-        self.filepath.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.filepath, "wb") as handle:
-            handle.write("\n".join(header).encode("ascii"))
-            handle.write(np.ascontiguousarray(columns).tobytes())
 
 
 class ImageFolderDataset(Dataset):
@@ -285,7 +192,6 @@ class ImageFolderDataset(Dataset):
         return out
 
 
-DATASET_TYPES: dict[str, type[Dataset]] = {
-    cls.type_name: cls
-    for cls in (ZarrDataset, ParquetDataset, TumTrajectoryDataset, JsonDataset, TorchDataset, PlyDataset, ImageFolderDataset)
-}
+DATASET_TYPES: dict[str, type[Dataset]] = {cls.type_name: cls for cls in (ZarrDataset, ParquetDataset, JsonDataset, ImageFolderDataset)}
+"""The generic types. A pipeline module adds its domain types (trajectories, checkpoints, point
+clouds) through its ``DATASET_TYPES`` (see :mod:`ggd_flow.engine.hooks`)."""

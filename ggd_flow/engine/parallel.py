@@ -38,7 +38,7 @@ def run_sequential(pipeline: Pipeline, plan: list[PlannedStep]) -> list[dict]:
 
 
 def threads_per_worker(workers: int) -> int:
-    """Torch threads per dask worker so that workers together use the cores once."""
+    """Threads per dask worker (for the pipeline's ``set_threads`` hook) so that workers together use the cores once."""
     return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
@@ -57,14 +57,14 @@ def run_dask(pipeline: Pipeline, plan: list[PlannedStep], workers: int | None = 
             n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.WARNING
         )
         client = Client(cluster)
-    torch_threads = threads_per_worker(n_workers) if cluster is not None else 0
+    threads = threads_per_worker(n_workers) if cluster is not None else 0
     try:
         planned = {step.key for step in plan}
         futures = {}
         for step in plan:
             deps = [futures[up] for _, up in pipeline.upstream(step.key) if up in planned]
             futures[step.key] = client.submit(
-                execute_remote, pipeline.catalog.spec, step.key, torch_threads, *deps,
+                execute_remote, pipeline.catalog.spec, step.key, threads, *deps,
                 key=f"{step_label(step.key)}-{time.time_ns()}", pure=False, retries=0,
             )
             print(f"submitted {step_label(step.key)}: {'; '.join(step.reasons)}", flush=True)

@@ -85,9 +85,7 @@ class Pipeline:
 
     def __init__(self, catalog: Catalog, stages: dict[str, Stage] | None = None):
         if stages is None:
-            import importlib
-
-            stages = importlib.import_module(catalog.pipeline).load_stages()
+            stages = catalog.hooks.load_stages()
         self.catalog = catalog
         self.stages = stages
         self.order = {name: index for index, name in enumerate(stages)}
@@ -115,7 +113,7 @@ class Pipeline:
             return [(stage_name, None)]
         return [(stage_name, seq) for seq in seqs if self.applies(stage, seq)]
 
-    def context(self, key: StepKey, temp_outputs: dict[str, Path] | None = None, torch_threads: int = 0) -> StepContext:
+    def context(self, key: StepKey, temp_outputs: dict[str, Path] | None = None, threads: int = 0) -> StepContext:
         stage = self.stages[key[0]]
         seq = key[1]
         full = self.catalog.params_for(seq)
@@ -134,7 +132,7 @@ class Pipeline:
             params=declared,
             sequence=dict(self.catalog.sequences.get(seq, {})) if seq else {},
             temp_outputs=temp_outputs or {},
-            torch_threads=torch_threads,
+            threads=threads,
         )
 
     def input_refs(self, key: StepKey) -> list[InputRef]:
@@ -308,8 +306,12 @@ class Pipeline:
         return found
 
     # -- execution ---------------------------------------------------------------------------
-    def execute(self, key: StepKey, torch_threads: int = 0) -> dict:
-        """Run one step and commit its outputs atomically; returns the manifest."""
+    def execute(self, key: StepKey, threads: int = 0) -> dict:
+        """Run one step and commit its outputs atomically; returns the manifest.
+
+        ``threads`` > 0 goes to the pipeline's ``set_threads`` hook before the step runs (a dask
+        worker's share of the cores); 0 leaves the libraries' defaults.
+        """
         stage = self.stages[key[0]]
         if not stage.implemented:
             raise NotImplementedStageError(f"stage '{stage.name}' is not implemented yet")
@@ -321,11 +323,8 @@ class Pipeline:
         for final in finals.values():
             _remove_leftovers(final)
         temps = {name: final.parent / f".tmp-{token}.{final.name}" for name, final in finals.items()}
-        ctx = self.context(key, temps, torch_threads)
-        if torch_threads > 0:
-            import torch
-
-            torch.set_num_threads(torch_threads)
+        ctx = self.context(key, temps, threads)
+        self.catalog.hooks.give_threads(threads)
         memory = _PeakMemory()
         started = time.time()
         try:
@@ -472,13 +471,13 @@ class _PeakMemory:
         self.peak_bytes = max(self.peak_bytes, self._rss())
 
 
-def execute_remote(spec: CatalogSpec, key: StepKey, torch_threads: int, *dependencies: Any) -> dict:
+def execute_remote(spec: CatalogSpec, key: StepKey, threads: int, *dependencies: Any) -> dict:
     """Entry point on a dask worker: rebuild the pipeline from the catalog spec and run one step.
 
     ``dependencies`` are the results of upstream steps; dask passes them only to order the work.
     """
     pipeline = Pipeline(spec.load())
     try:
-        return pipeline.execute(key, torch_threads)
+        return pipeline.execute(key, threads)
     finally:
         pipeline.file_hashes.flush()

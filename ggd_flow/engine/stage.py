@@ -81,12 +81,18 @@ class StepContext:
     params: dict
     """Resolved parameters, restricted to the subtrees the stage declares (nested dicts)."""
     sequence: dict = field(default_factory=dict)
-    """This sequence's catalog entry (source, path, camera, ...), paths made absolute."""
-    torch_threads: int = 0
-    """Threads the stage may give torch (0: leave torch's default)."""
+    """This sequence's catalog entry (source, path, camera, ...), as the pipeline's check returned it (paths absolute)."""
+    threads: int = 0
+    """Threads the engine gives this step (0: the libraries' defaults). The pipeline's
+    ``set_threads`` hook has already applied them before ``run`` (see ggd_flow.engine.hooks)."""
     temp_outputs: dict[str, Path] = field(default_factory=dict)
     current_frame: int | None = None
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("ggd_flow"))
+
+    @property
+    def torch_threads(self) -> int:
+        """The name stages used for :attr:`threads` before the thread hook; the same value."""
+        return self.threads
 
     # -- reading -----------------------------------------------------------------------------
     def input_path(self, name: str, seq: str | None = "__same__") -> Path:

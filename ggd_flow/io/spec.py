@@ -1,8 +1,13 @@
 """Typed, validated views of what the ``ingest`` stage is configured with: a sequence's catalog
-entry (:class:`SequenceSpec`) and the ``params.ingest`` block (:class:`IngestConfig`)."""
+entry (:class:`SequenceSpec`) and the ``params.ingest`` block (:class:`IngestConfig`).
+
+This is the one place that knows the source kinds and their keys; the catalog checks every
+sequence entry with :func:`check_catalog_entry` when it loads (through the pipeline's hook).
+"""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,3 +144,23 @@ class IngestConfig:
         if not isinstance(skip, bool):
             raise CatalogError(f"{where}.skip_bad_frames must be true or false, got {skip!r}")
         return cls(resolution=resolution, assoc_max_dt=float(max_dt), skip_bad_frames=skip)
+
+
+def _absolute(value: str, folder: Path) -> str:
+    path = Path(os.path.expanduser(value))
+    return str(path if path.is_absolute() else (folder / path).resolve())
+
+
+def check_catalog_entry(seq: str, entry: dict, folder: Path) -> dict:
+    """A catalog sequence entry, checked as :meth:`SequenceSpec.from_entry` does, with its relative
+    ``path`` (and a ``camera`` that is a ``.yaml`` file) made absolute against ``folder``, the folder
+    of the catalog file that declares it. Raises CatalogError naming the key at fault."""
+    if not isinstance(entry, dict):
+        raise CatalogError(f"catalog sequence '{seq}': expected a mapping with a 'source' key, got {type(entry).__name__}")
+    entry = dict(entry)
+    if entry.get("path"):
+        entry["path"] = _absolute(str(entry["path"]), folder)
+    if isinstance(entry.get("camera"), str) and entry["camera"].endswith((".yaml", ".yml")):
+        entry["camera"] = _absolute(entry["camera"], folder)
+    SequenceSpec.from_entry(entry, seq)
+    return entry

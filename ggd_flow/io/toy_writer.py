@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import shutil
 from pathlib import Path
@@ -26,11 +27,13 @@ import cv2
 import numpy as np
 
 from ggd_flow.errors import InputDataError
-from ggd_flow.geometry import TUM_DEPTH_SCALE, pose_to_tum
+from ggd_flow.geometry import TUM_DEPTH_SCALE
+from ggd_flow.io.poses import write_poses
 from ggd_flow.toy import GENERATOR_VERSION, ToyConfig, generate, intrinsics
 
 STAMP_FILE = "toy.json"
 MOVERS_FILE = "movers.csv"
+log = logging.getLogger(__name__)
 MAX_TUM_DEPTH_M = np.iinfo(np.uint16).max / TUM_DEPTH_SCALE
 """Deepest depth a TUM PNG can hold (13.1 m); deeper values are written as 0 (no measurement)."""
 
@@ -59,6 +62,15 @@ def read_stamp(folder: Path) -> dict | None:
 def is_current(folder: Path, config: ToyConfig) -> bool:
     """True when ``folder`` is a complete toy sequence made by this generator version from ``config``."""
     return read_stamp(folder) == stamp(config)
+
+
+def ensure_toy_sequence(folder: Path, config: ToyConfig) -> Path:
+    """``folder`` holding the toy sequence ``config``: generated there unless its stamp already matches."""
+    folder = Path(folder)
+    if not is_current(folder, config):
+        log.info("generating toy sequence into %s", folder)
+        write_toy_sequence(folder, config)
+    return folder
 
 
 def write_toy_sequence(out_dir: Path, config: ToyConfig) -> Path:
@@ -96,7 +108,7 @@ def swap_into_place(partial: Path, out_dir: Path) -> None:
 def _write_contents(folder: Path, config: ToyConfig) -> None:
     for sub in ("rgb", "depth", "masks", "instances"):
         (folder / sub).mkdir(parents=True)
-    list_rows, trajectory_rows, mover_rows = [], [], []
+    list_rows, poses, mover_rows = [], [], []
     for frame in generate(config):
         name = f"{frame.timestamp:.6f}.png"
         _write_png(folder / "rgb" / name, np.ascontiguousarray(frame.rgb[:, :, ::-1]))
@@ -104,8 +116,7 @@ def _write_contents(folder: Path, config: ToyConfig) -> None:
         _write_png(folder / "masks" / name, np.where(frame.mask, 255, 0).astype(np.uint8))
         _write_png(folder / "instances" / name, (frame.object_ids + 1).astype(np.uint8))
         list_rows.append((frame.timestamp, name))
-        tum = pose_to_tum(frame.pose)
-        trajectory_rows.append(f"{frame.timestamp:.6f} " + " ".join(f"{v:.9f}" for v in tum))
+        poses.append(frame.pose)
         for mover, speed in enumerate(frame.mover_speeds):
             x, y, z = frame.mover_poses[mover, :3, 3]
             yaw = np.arctan2(frame.mover_poses[mover, 1, 0], frame.mover_poses[mover, 0, 0])
@@ -116,10 +127,10 @@ def _write_contents(folder: Path, config: ToyConfig) -> None:
         (folder / f"{sub}.txt").write_text(
             f"# {'color' if sub == 'rgb' else 'depth'} images\n{header}"
             + "".join(f"{t:.6f} {sub}/{name}\n" for t, name in list_rows))
-    (folder / "groundtruth.txt").write_text(
-        "# ground truth trajectory (camera-to-world)\n"
-        f"# file: toy sequence (ggd_flow.toy {GENERATOR_VERSION}, seed {config.seed})\n"
-        "# timestamp tx ty tz qx qy qz qw\n" + "".join(row + "\n" for row in trajectory_rows))
+    write_poses(folder / "groundtruth.txt", np.array([t for t, _ in list_rows]), np.stack(poses), decimals=9,
+                header="ground truth trajectory (camera-to-world)\n"
+                       f"file: toy sequence (ggd_flow.toy {GENERATOR_VERSION}, seed {config.seed})\n"
+                       "timestamp tx ty tz qx qy qz qw")
     (folder / MOVERS_FILE).write_text(
         "frame,timestamp,mover,moving,speed_mps,visible_pixels,x,y,z,yaw_rad\n" + "".join(r + "\n" for r in mover_rows))
     camera = intrinsics(config)

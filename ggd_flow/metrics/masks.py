@@ -16,14 +16,15 @@ from __future__ import annotations
 import math
 from typing import Iterable
 
+import cv2
 import numpy as np
 import pandas as pd
-
-from ggd_flow.motion.postprocess import dilate
 
 FRAME_COLUMNS = ("index", "J", "F", "pred_fraction", "gt_fraction")
 RECALL_THRESHOLD = 0.5
 """DAVIS recall: fraction of frames whose score exceeds this."""
+BOUNDARY_THRESHOLD = 0.008
+"""DAVIS 2016 ``bound_th``: boundary matching tolerance as a fraction of the image diagonal."""
 
 
 def _check_pair(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -40,6 +41,25 @@ def jaccard(pred: np.ndarray, gt: np.ndarray) -> float:
     if union == 0:
         return 1.0
     return np.count_nonzero(pred & gt) / union
+
+
+def disk(radius: int) -> np.ndarray:
+    """Disk structuring element ``[2r+1, 2r+1] uint8``: offsets with ``dx^2 + dy^2 <= r^2``."""
+    assert radius >= 0, f"disk radius must be >= 0, got {radius}"
+    offsets = np.arange(-radius, radius + 1)
+    return (offsets[:, None] ** 2 + offsets[None, :] ** 2 <= radius**2).astype(np.uint8)
+
+
+def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
+    """``mask: [H, W] bool`` dilated by a disk of ``radius`` pixels (0: unchanged) -> ``[H, W] bool``.
+
+    The one disk dilation of the project: the boundary F-measure matches boundaries with it and
+    ``ggd_flow.motion.postprocess.binarize`` grows the masks with it.
+    """
+    assert mask.ndim == 2, f"mask must be [H, W], got shape {mask.shape}"
+    if radius == 0:
+        return mask.astype(bool)
+    return cv2.dilate(mask.astype(np.uint8), disk(radius)).astype(bool)
 
 
 def mask_boundary(mask: np.ndarray) -> np.ndarray:
@@ -64,14 +84,14 @@ def mask_boundary(mask: np.ndarray) -> np.ndarray:
     return boundary
 
 
-def boundary_tolerance(frame_hw: tuple[int, int], bound_th: float = 0.008) -> int:
+def boundary_tolerance(frame_hw: tuple[int, int], bound_th: float = BOUNDARY_THRESHOLD) -> int:
     """Matching radius in pixels: ``bound_th`` pixels if >= 1, else ``ceil(bound_th * diagonal)``."""
     if bound_th >= 1:
         return int(bound_th)
     return int(math.ceil(bound_th * math.hypot(frame_hw[0], frame_hw[1])))
 
 
-def boundary_precision_recall(pred: np.ndarray, gt: np.ndarray, bound_th: float = 0.008) -> tuple[float, float]:
+def boundary_precision_recall(pred: np.ndarray, gt: np.ndarray, bound_th: float = BOUNDARY_THRESHOLD) -> tuple[float, float]:
     """Boundary (precision, recall) of ``pred`` against ``gt``, both ``[H, W] bool``."""
     pred, gt = _check_pair(pred, gt)
     pred_boundary, gt_boundary = mask_boundary(pred), mask_boundary(gt)
@@ -85,7 +105,7 @@ def boundary_precision_recall(pred: np.ndarray, gt: np.ndarray, bound_th: float 
     return precision, recall
 
 
-def boundary_f_measure(pred: np.ndarray, gt: np.ndarray, bound_th: float = 0.008) -> float:
+def boundary_f_measure(pred: np.ndarray, gt: np.ndarray, bound_th: float = BOUNDARY_THRESHOLD) -> float:
     """DAVIS boundary F-measure of ``pred, gt: [H, W] bool``; 1.0 when both are empty."""
     precision, recall = boundary_precision_recall(pred, gt, bound_th)
     if precision + recall == 0:
@@ -93,7 +113,7 @@ def boundary_f_measure(pred: np.ndarray, gt: np.ndarray, bound_th: float = 0.008
     return 2 * precision * recall / (precision + recall)
 
 
-def frame_scores(pred: np.ndarray, gt: np.ndarray, bound_th: float = 0.008) -> dict:
+def frame_scores(pred: np.ndarray, gt: np.ndarray, bound_th: float = BOUNDARY_THRESHOLD) -> dict:
     """J, F and the foreground fractions of one frame (``pred, gt: [H, W] bool``)."""
     pred, gt = _check_pair(pred, gt)
     return {
@@ -132,7 +152,7 @@ def empty_frame_table() -> pd.DataFrame:
 
 
 def sequence_scores(
-    preds: Iterable[np.ndarray], gts: Iterable[np.ndarray], indices: Iterable[int] | None = None, bound_th: float = 0.008
+    preds: Iterable[np.ndarray], gts: Iterable[np.ndarray], indices: Iterable[int] | None = None, bound_th: float = BOUNDARY_THRESHOLD
 ) -> tuple[pd.DataFrame, dict]:
     """Score a sequence frame by frame: ``preds``, ``gts`` yield ``[H, W] bool`` masks in step.
 

@@ -5,10 +5,12 @@ appended per patch), the queue ``Q_t`` holds the inputs of frames ``t-L .. t-1``
 the sequence start). Queries come from ``x_t``, keys and values from all ``L * H' * W'`` queued
 positions. A dynamic head ``D`` and a static head ``S`` modulate the attended map::
 
-    F_enh = F_attn * (1 + alpha * D) * (1 - alpha * S)          (alpha learnable, starts at 0.5)
+    F_attn = softmax(Q K^T / sqrt(d)) V  per head                (:func:`cross_attention`)
+    F_enh = F_attn * (1 + alpha * D) * (1 - alpha * S)          (:func:`enhance`; alpha learnable, starts at 0.5)
     logit = FFN(F_enh W_enh + x_t)                               (one logit per patch)
 
-Bilinear upsampling and the sigmoid live in :mod:`ggd_flow.motion.infer`.
+:func:`upsample_logits` takes the logits to the frame size; the sigmoid and the binarisation live in
+:mod:`ggd_flow.motion.infer`.
 
 Optionally (``mask_feedback``) the current token also gets the model's own motion probability of
 frame ``t-1`` per patch (zeros at the sequence start): a recurrent memory that lets an object that
@@ -35,6 +37,7 @@ import torch.nn.functional as F
 
 from ggd_flow.config import config_from_dict
 from ggd_flow.errors import InputDataError
+from ggd_flow.motion.cue_encoding import GMM_FRAME_FLOOR, relative_to_frame, signed_log
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,52 @@ class GMMConfig:
     @classmethod
     def from_dict(cls, values: dict) -> "GMMConfig":
         return config_from_dict(cls, values, "the GMM config", error=ValueError)
+
+
+def cross_attention(
+    queries: torch.Tensor,  # [B, N, D] projected queries of the current frame's N positions
+    keys: torch.Tensor,  # [B, M, D] projected keys of the M queued positions
+    values: torch.Tensor,  # [B, M, D] projected values of the M queued positions
+    heads: int,
+) -> torch.Tensor:  # [B, N, D] F_attn before the output projection, heads concatenated
+    """Multi-head scaled dot-product attention of the current frame over the queue.
+
+    The channels split into ``heads`` groups of ``d = D / heads``; for each group h::
+
+        F_attn^h = softmax(Q^h (K^h)^T / sqrt(d)) V^h          (softmax over the M queued positions)
+
+    and ``F_attn = [F_attn^1, ..., F_attn^heads]`` (concatenated along the channels).
+    """
+    b, n, dim = queries.shape
+    m = keys.shape[1]
+    assert keys.shape == values.shape == (b, m, dim), f"keys/values must be [B, M, {dim}], got {keys.shape}, {values.shape}"
+    assert dim % heads == 0, f"{dim} channels do not split into {heads} heads"
+    split = dim // heads
+    attended = F.scaled_dot_product_attention(
+        queries.reshape(b, n, heads, split).transpose(1, 2),
+        keys.reshape(b, m, heads, split).transpose(1, 2),
+        values.reshape(b, m, heads, split).transpose(1, 2),
+    )  # [B, heads, N, d]
+    return attended.transpose(1, 2).reshape(b, n, dim)
+
+
+def enhance(
+    attended: torch.Tensor,  # [..., D] F_attn
+    dynamic: torch.Tensor,  # [..., D] D, the dynamic head's output in [0, 1]
+    static: torch.Tensor,  # [..., D] S, the static head's output in [0, 1]
+    alpha: torch.Tensor | float,  # the learnable gain
+) -> torch.Tensor:  # [..., D] F_enh
+    """The motion enhancer: ``F_enh = F_attn ⊙ (1 + alpha D) ⊙ (1 − alpha S)`` (elementwise).
+
+    D amplifies channels the dynamic head finds moving, S damps those the static head finds static;
+    with D = 1 and S = 0 the output is ``(1 + alpha) F_attn``.
+    """
+    return attended * (1 + alpha * dynamic) * (1 - alpha * static)
+
+
+def upsample_logits(logits: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Bilinear upsampling of patch logits ``[B, H', W']`` to ``[B, *size]`` (the frame size)."""
+    return F.interpolate(logits[:, None], size=size, mode="bilinear", align_corners=False)[:, 0]
 
 
 @functools.lru_cache(maxsize=16)
@@ -174,15 +223,15 @@ class GMM(nn.Module):
             raise InputDataError(f"GMM {what}: the model is features-only (cue_channels=0) but a cue was given")
 
     def transform_cue(self, cue: torch.Tensor) -> torch.Tensor:
-        """``cue [..., H', W', K]`` (cue units, 1 % of the image diagonal) -> model cue inputs ``[..., H', W', K or 2K]``."""
+        """``cue [..., H', W', K]`` (cue units, 1 % of the image diagonal) -> model cue inputs
+        ``[..., H', W', K or 2K]`` (the GMM's encoding, :mod:`ggd_flow.motion.cue_encoding`)."""
         c = self.config
-        compressed = torch.sign(cue) * torch.log1p(cue.abs() / c.cue_scale)
+        compressed = signed_log(cue, c.cue_scale)
         if not c.cue_frame_norm:
             return compressed
         magnitude = cue.norm(dim=-1, keepdim=True)  # [..., H', W', 1]
-        frame_mean = magnitude.mean(dim=(-3, -2), keepdim=True)  # [..., 1, 1, 1]
-        relative = cue / (frame_mean + 0.5)
-        return torch.cat([compressed, torch.sign(relative) * torch.log1p(relative.abs())], dim=-1)
+        relative = relative_to_frame(cue, magnitude, (-3, -2), GMM_FRAME_FLOOR)
+        return torch.cat([compressed, signed_log(relative)], dim=-1)
 
     def embed(self, features: torch.Tensor, cue: torch.Tensor | None) -> torch.Tensor:
         """``features [..., H', W', C]``, ``cue [..., H', W', K]`` -> tokens ``x [..., H', W', D]``."""
@@ -229,20 +278,17 @@ class GMM(nn.Module):
             attended = tokens.new_zeros(b, h * w, d)
         else:
             assert keys.shape == values.shape == (b, c.queue_length, h * w, d), (keys.shape, tokens.shape)
-            heads = c.heads
-            queries = self.query_proj(tokens + self.positions(h, w, tokens)).reshape(b, h * w, heads, d // heads)
-            keys = keys.reshape(b, c.queue_length * h * w, heads, d // heads)
-            values = values.reshape(b, c.queue_length * h * w, heads, d // heads)
-            attended = F.scaled_dot_product_attention(
-                queries.transpose(1, 2), keys.transpose(1, 2), values.transpose(1, 2)
-            )  # [B, heads, H'W', d/heads]
-            attended = self.attn_out(attended.transpose(1, 2).reshape(b, h * w, d))
+            queries = self.query_proj(tokens + self.positions(h, w, tokens)).reshape(b, h * w, d)
+            attended = cross_attention(
+                queries, keys.reshape(b, c.queue_length * h * w, d), values.reshape(b, c.queue_length * h * w, d), c.heads
+            )
+            attended = self.attn_out(attended)
         attended = attended.reshape(b, h, w, d)  # F_attn
         if c.use_enhancer:
             joint = torch.cat([tokens, attended], dim=-1)
             dynamic = torch.sigmoid(self.dynamic_head(joint))  # D [B, H', W', D]
             static = torch.sigmoid(self.static_head(joint))  # S [B, H', W', D]
-            attended = attended * (1 + self.alpha * dynamic) * (1 - self.alpha * static)
+            attended = enhance(attended, dynamic, static, self.alpha)  # F_enh
         hidden = self.head_norm(self.enhanced_proj(attended) + tokens)  # [B, H', W', D]
         if self.spatial is not None:
             hidden = hidden + self.spatial(hidden.permute(0, 3, 1, 2)).permute(0, 2, 3, 1)

@@ -5,21 +5,24 @@ frame t depends on frames <= t only, then upsamples bilinearly to the frame size
 logits at pixel level when the checkpoint has a refiner (``refine``; with its memory input, from
 its own output of the frame before), applies the sigmoid and
 binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``).
+``predict_stored_sequence`` is the same over a sequence's stored artifacts (the masks stage), and
+``evaluate_gmm`` the validation J that training early-stops on.
 """
 
 from __future__ import annotations
 
-from typing import Iterable, Iterator, NamedTuple
+from typing import Iterable, Iterator, Mapping, NamedTuple
 
 import numpy as np
 import torch
 
 from ggd_flow.errors import GGDError, InputDataError
 from ggd_flow.metrics.masks import jaccard
-from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits
+from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits, upsample_logits
 from ggd_flow.motion.postprocess import binarize
 from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, memory_input, pixel_inputs
-from ggd_flow.motion.train import CHECKPOINT_FORMAT, TrainingSequence, upsample_logits
+from ggd_flow.motion.train import CHECKPOINT_FORMAT
+from ggd_flow.motion.training_data import TrainingSequence
 
 
 class ModelMismatchError(GGDError):
@@ -126,6 +129,52 @@ def predict_sequence(
         previous = probability[:, None]
         prob = probability[0].numpy()
         yield FramePrediction(prob, binarize(prob, dilation_radius))
+
+
+def load_for_features(checkpoint: dict, source: str, feature_attrs: Mapping, feature_dim: int) -> tuple[GMM, MaskRefiner | None]:
+    """The GMM and pixel refiner (None if it has none) of ``checkpoint``, after checking that it fits
+    features with these artifact attributes (backbone, patch size) and channel count (the motion cue
+    being available)."""
+    check_compatible(checkpoint, source, feature_attrs.get("backbone"), feature_dim, feature_attrs.get("patch_size"),
+                     cue_available=True)
+    return load_gmm(checkpoint, source), load_refiner(checkpoint, source)
+
+
+def predict_stored_sequence(
+    model: GMM,
+    refiner: MaskRefiner | None,
+    frames,  # [N, H, W, 3] uint8 (frames.zarr), lazy
+    features,  # [N, H', W', C] float16 (03_features), lazy
+    flow: Mapping,  # the 03_flow group: "cue" [N, H', W', 2], "residual" and "flow" [N, H, W, 2], lazy
+    dilation_radius: int,
+    features_source: str = "features",
+    frames_source: str = "frames",
+) -> Iterator[FramePrediction]:
+    """:func:`predict_sequence` over a sequence's stored artifacts, reading one frame of each at a
+    time (the frames, residual and flow only with a refiner that uses them), at the frames' size.
+
+    The shapes are checked when called, before the first frame is read: a mismatch raises
+    InputDataError naming ``features_source`` and ``frames_source`` (the artifacts' paths).
+    """
+    cues, residuals, flows = flow["cue"], flow["residual"], flow["flow"]
+    count, height, width = frames.shape[:3]
+    if (features.shape[0] != count or cues.shape[:3] != features.shape[:3]
+            or (refiner is not None and (residuals.shape[:3] != frames.shape[:3] or flows.shape[:3] != frames.shape[:3]))):
+        raise InputDataError(
+            f"{features_source} {features.shape} / flow cue {cues.shape} / flow residual {residuals.shape} "
+            f"/ flow {flows.shape} do not match {frames_source} {frames.shape}; re-run the features and flow stages"
+        )
+
+    def frame_by_frame(array, dtype=None):  # a function, so each generator binds its own array
+        return (np.asarray(array[i], dtype) for i in range(count))
+
+    cue_stream = frame_by_frame(cues, np.float32) if model.config.cue_channels else None
+    pixel_streams = {}
+    if refiner is not None:
+        pixel_streams = {"frames": frame_by_frame(frames), "residuals": frame_by_frame(residuals),
+                         "flows": frame_by_frame(flows)}
+    return predict_sequence(model, frame_by_frame(features, np.float32), cue_stream, (height, width), dilation_radius,
+                            refiner, **pixel_streams)
 
 
 def predict_training_sequence(

@@ -2,16 +2,17 @@
 
 Otsu always splits a map in two, even a flat or noise-only one; a frame where nothing moves must
 give an empty mask, so :func:`binarize` first checks that the map has a confident, well separated
-upper mode (see :class:`BinarizeConfig`). Also the classical baseline's probability map.
+upper mode (see :class:`BinarizeConfig`). Also the classical baseline's probability map. The disk
+dilation is :func:`ggd_flow.metrics.masks.dilate`, the one the boundary F-measure matches with.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
+from ggd_flow.metrics.masks import dilate
 from ggd_flow.motion.flow import cue_scale
 
 OTSU_BINS = 256
@@ -25,6 +26,14 @@ class BinarizeConfig:
     """Empty mask unless some pixel has prob >= min_peak (is more likely moving than static)."""
     min_separation: float = 0.2
     """Empty mask when the Otsu classes' mean probabilities differ by less (flat/noise-only map)."""
+
+
+def describe_rule(config: BinarizeConfig = BinarizeConfig()) -> str:
+    """The thresholding rule of :func:`binarize` in words, from its constants (stored with the masks)."""
+    return (
+        f"Otsu per frame on prob ({OTSU_BINS} bins); empty when max(prob) < {config.min_peak} or the Otsu class "
+        f"means differ by < {config.min_separation} (ggd_flow.motion.postprocess.binarize)"
+    )
 
 
 def otsu_split(prob: np.ndarray) -> tuple[float, float]:
@@ -56,21 +65,6 @@ def otsu_split(prob: np.ndarray) -> tuple[float, float]:
 def otsu_threshold(prob: np.ndarray) -> float:
     """Otsu threshold of ``prob: [H, W]``; the foreground is ``prob > threshold``."""
     return otsu_split(prob)[0]
-
-
-def disk(radius: int) -> np.ndarray:
-    """Disk structuring element ``[2r+1, 2r+1] uint8``: offsets with ``dx^2 + dy^2 <= r^2``."""
-    assert radius >= 0, f"disk radius must be >= 0, got {radius}"
-    offsets = np.arange(-radius, radius + 1)
-    return (offsets[:, None] ** 2 + offsets[None, :] ** 2 <= radius**2).astype(np.uint8)
-
-
-def dilate(mask: np.ndarray, radius: int) -> np.ndarray:
-    """``mask: [H, W] bool`` dilated by a disk of ``radius`` pixels (0: unchanged) -> ``[H, W] bool``."""
-    assert mask.ndim == 2, f"mask must be [H, W], got shape {mask.shape}"
-    if radius == 0:
-        return mask.astype(bool)
-    return cv2.dilate(mask.astype(np.uint8), disk(radius)).astype(bool)
 
 
 def binarize(prob: np.ndarray, dilation_radius: int, config: BinarizeConfig = BinarizeConfig()) -> np.ndarray:

@@ -7,7 +7,8 @@ The refiner is a small fully convolutional network at frame resolution over
 
 * the GMM's logits, bilinearly upsampled (``[B, 1, H, W]``),
 * the ego-motion residual of the flow stage in cue units (``[B, 2, H, W]``), log-compressed, plus its
-  magnitude divided by the frame's mean magnitude (as the GMM's cue encoding),
+  magnitude divided by the frame's mean magnitude (the refiner's own constants of the cue encoding,
+  see :mod:`ggd_flow.motion.cue_encoding` for why they differ from the GMM's),
 * the RGB frame in [0, 1] (``[B, 3, H, W]``), centred,
 * its own probability of frame t-1 warped into frame t with the flow (``[B, 1, H, W]``, zeros at
   frame 0): a pixel-level memory of the outline, which the patch-level GMM cannot keep,
@@ -20,25 +21,24 @@ refiner's own output for frame t-1 only. Because that memory input is the refine
 training unrolls it over a few consecutive frames (``RefinerTrainConfig.unroll``), as the GMM's
 mask feedback: trained on a fixed stand-in for its previous output instead, the refiner learnt to
 copy it and drifted at inference (validation J fell from 0.57 to 0.43 within 2000 steps).
+
+This module is the refiner itself (what inference needs); its training is
+:mod:`ggd_flow.motion.refine_train`.
 """
 
 from __future__ import annotations
 
-import copy
-import time
 from dataclasses import asdict, dataclass
-from typing import Callable, NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ggd_flow.config import config_from_dict, require_numbers
-from ggd_flow.errors import CatalogError
+from ggd_flow.config import config_from_dict
+from ggd_flow.motion.cue_encoding import REFINER_FRAME_FLOOR, relative_to_frame, signed_log
 from ggd_flow.motion.flow import cue_scale
-from ggd_flow.motion.gmm import GMM, stream_logits
-from ggd_flow.motion.train import TrainConfig, TrainingSequence, combined_loss, cosine_decay, draw_sequence, upsample_logits
 
 RESIDUAL_CHANNELS = 2
 RGB_CHANNELS = 3
@@ -103,10 +103,11 @@ def warp_previous(
 
 def encode_residual(residual: torch.Tensor) -> torch.Tensor:
     """``residual: [B, 2, H, W]`` cue units -> ``[B, 3, H, W]``: ``sign(r) log(1 + |r|)`` and the
-    magnitude over the frame's mean magnitude (a fast camera's leftover is not a mover)."""
+    magnitude over the frame's mean magnitude (a fast camera's leftover is not a mover); the
+    refiner's constants of :mod:`ggd_flow.motion.cue_encoding`."""
     magnitude = residual.norm(dim=1, keepdim=True)
-    relative = magnitude / (magnitude.mean(dim=(2, 3), keepdim=True) + 0.05)
-    return torch.cat([torch.sign(residual) * torch.log1p(residual.abs()), relative], dim=1)
+    relative = relative_to_frame(magnitude, magnitude, (2, 3), REFINER_FRAME_FLOOR)
+    return torch.cat([signed_log(residual), relative], dim=1)
 
 
 class MaskRefiner(nn.Module):
@@ -190,202 +191,7 @@ def pixel_inputs(
     return PixelInputs(residual_t, rgb_t, flow_t)
 
 
-@dataclass(frozen=True)
-class RefinerTrainConfig:
-    """Optimisation of the refiner (catalog block ``gmm.refiner_training:``); the GMM is frozen and
-    the loss is the GMM's (``gmm.lambda_*``), on full-resolution crops."""
-
-    steps: int = 4000
-    """Maximum optimiser steps."""
-    batch_size: int = 8
-    """Crops per step."""
-    crop: int = 128
-    """Side of the square training crops in pixels (smaller frames are used whole)."""
-    lr: float = 1e-3
-    """AdamW learning rate (cosine decay to 5 % over ``steps``, as the GMM's)."""
-    weight_decay: float = 0.01
-    """AdamW weight decay."""
-    eval_every: int = 500
-    """Steps between validation passes."""
-    patience: int = 3
-    """Stop after this many validation passes without a better validation J."""
-    flip_prob: float = 0.5
-    """Probability of a horizontal flip of a crop (the residual's x component negated)."""
-    logit_noise: float = 0.0
-    """Standard deviation of Gaussian noise added to the GMM's patch logits of a crop: on its own
-    training sequences the GMM is more confident and more often right than on unseen ones."""
-    logit_scale: float = 0.0
-    """The patch logits of a crop are multiplied by ``exp(u)``, ``u`` uniform in +-logit_scale."""
-    toy_fraction: float = 0.4
-    """Fraction of crops from synthetic toy sequences (when there are any)."""
-    unroll: int = 4
-    """Consecutive frames per crop for a refiner with the memory input (``use_previous``): it runs
-    the first ``unroll - 1`` without gradient, each on its own warped output of the frame before
-    (the first on the frozen GMM's probability), and the loss is on the last."""
-    seed: int = 0
-    """Seed of initialisation and of every crop drawn."""
-
-    def __post_init__(self) -> None:
-        require_numbers(self, "gmm.refiner_training")
-        if min(self.steps, self.batch_size, self.crop, self.eval_every, self.unroll) < 1:
-            raise CatalogError("gmm.refiner_training: steps, batch_size, crop, eval_every and unroll must be >= 1")
-
-    @classmethod
-    def from_dict(cls, values: dict) -> "RefinerTrainConfig":
-        return config_from_dict(cls, values, "params.gmm.refiner_training")
-
-
-def sequence_logits(gmm: GMM, sequence: TrainingSequence) -> np.ndarray:  # [N, H', W'] float32
-    """The frozen GMM's causal patch logits for every frame of ``sequence`` (as inference makes them)."""
-    cues = sequence.per_frame("cue") if gmm.config.cue_channels else None
-    with torch.no_grad():
-        return np.stack([logits.numpy() for logits in stream_logits(gmm, sequence.per_frame("features"), cues)])
-
-
-def sample_crops(
-    sequences: Sequence[TrainingSequence],
-    logits: dict[str, np.ndarray],  # sequence name -> [N, H', W'] GMM logits
-    refiner_config: RefinerConfig,
-    config: RefinerTrainConfig,
-    step: int,
-) -> dict[str, torch.Tensor | None]:
-    """Step ``step``'s batch: ``batch_size`` crops at random frames t of one sequence (a batch
-    shares a frame size), each with its K frames ``t-K+1 .. t`` clamped at frame 0 (K =
-    ``config.unroll`` with the memory input, else 1):
-
-    ``logits [B, K, 1, c, c]`` (upsampled GMM logits), ``residual [B, K, 2, c, c]``, ``rgb [B, K, 3, c, c]``,
-    ``flow [B, K, 2, c, c]`` (None where the refiner does not use them), ``first [B, K] bool`` (frame 0:
-    no previous output), ``initial [B, 1, c, c]`` (the GMM's probability of the frame before the first
-    one, where the memory starts) and ``target [B, c, c]`` (frame t's ground truth).
-    """
-    rng = np.random.default_rng([config.seed, step])
-    logit_rng = np.random.default_rng([config.seed, step, 1])  # separate: the noise settings do not move the crops
-    sequence = draw_sequence(sequences, config.toy_fraction, rng)
-    height, width = sequence.masks.shape[1:]
-    crop_h, crop_w = min(config.crop, height), min(config.crop, width)
-    count = config.unroll if refiner_config.use_previous else 1
-    used = {"frames": refiner_config.use_rgb, "residual": refiner_config.use_residual, "flow": refiner_config.use_previous}
-    sources = {name: getattr(sequence, name) if needed else None for name, needed in used.items()}  # read only what is used
-    parts: dict[str, list] = {"logits": [], "initial": [], "first": [], "target": [], **{name: [] for name in sources}}
-
-    def upsampled(t: int, scale: float) -> np.ndarray:  # [H, W] one frame's GMM logits at the frame size
-        patch = logits[sequence.name][t] * scale
-        patch = patch + logit_rng.normal(0.0, config.logit_noise, patch.shape)
-        return upsample_logits(torch.from_numpy(patch.astype(np.float32)[None]), (height, width))[0].numpy()
-
-    for _ in range(config.batch_size):
-        t = int(rng.integers(0, len(sequence)))
-        top, left = int(rng.integers(0, height - crop_h + 1)), int(rng.integers(0, width - crop_w + 1))
-        flip = rng.random() < config.flip_prob
-        scale = float(np.exp(logit_rng.uniform(-config.logit_scale, config.logit_scale)))
-
-        def crop(array: np.ndarray, negate_x: bool = False) -> np.ndarray:  # RGB stays uint8, the rest float32
-            array = np.asarray(array)[top : top + crop_h, left : left + crop_w]
-            if array.dtype != np.uint8:
-                array = array.astype(np.float32)
-            if flip:
-                array = array[:, ::-1].copy()
-                if negate_x:
-                    array[..., 0] = -array[..., 0]
-            return array
-
-        times = [t - count + 1 + k for k in range(count)]
-        parts["logits"].append(np.stack([crop(upsampled(max(u, 0), scale)) for u in times]))
-        parts["first"].append([u <= 0 for u in times])
-        before = times[0] - 1  # the memory starts from the GMM's probability of this frame
-        parts["initial"].append(crop(1 / (1 + np.exp(-upsampled(before, scale))))
-                                if refiner_config.use_previous and before >= 0 else np.zeros((crop_h, crop_w), np.float32))
-        parts["target"].append(crop(sequence.masks[t]))
-        for name, array in sources.items():
-            parts[name].append(None if array is None else np.stack([crop(array[max(u, 0)], name != "frames") for u in times]))
-
-    def stacked(name: str) -> np.ndarray | None:  # [B * K, ...] frames of every crop in order
-        return None if parts[name][0] is None else np.concatenate(parts[name])
-
-    inputs = pixel_inputs(refiner_config, stacked("frames"), stacked("residual"), stacked("flow"))
-
-    def per_crop(tensor: torch.Tensor | None) -> torch.Tensor | None:  # [B * K, C, c, c] -> [B, K, C, c, c]
-        return None if tensor is None else tensor.reshape(config.batch_size, count, *tensor.shape[1:])
-
-    return {"logits": torch.from_numpy(np.stack(parts["logits"]))[:, :, None], "residual": per_crop(inputs.residual),
-            "rgb": per_crop(inputs.rgb), "flow": per_crop(inputs.flow), "first": torch.tensor(parts["first"]),
-            "initial": torch.from_numpy(np.stack(parts["initial"]))[:, None],
-            "target": torch.from_numpy(np.stack(parts["target"]).astype(np.float32))}
-
-
 def memory_input(previous: torch.Tensor, flow: torch.Tensor | None, first: torch.Tensor) -> torch.Tensor:
     """The memory channel of a frame: ``previous [B, 1, H, W]`` (probability of the frame before)
     warped by the frame's ``flow [B, 2, H, W]``, zero where ``first [B]`` (frame 0 has no past)."""
     return warp_previous(previous, flow) * (~first).to(previous.dtype).view(-1, 1, 1, 1)
-
-
-def unrolled_logits(refiner: MaskRefiner, batch: dict) -> torch.Tensor:  # [B, c, c] refined logits of the last frame
-    """Run each crop's K frames in order, each fed the refiner's own output for the frame before
-    (as inference does); gradient flows through the last frame only."""
-    count = batch["logits"].shape[1]
-    previous = batch["initial"]
-    for k in range(count):
-        def frame(name: str) -> torch.Tensor | None:
-            return None if batch[name] is None else batch[name][:, k]
-
-        memory = memory_input(previous, frame("flow"), batch["first"][:, k]) if refiner.config.use_previous else None
-        if k == count - 1:
-            return refiner(frame("logits"), frame("residual"), frame("rgb"), memory)[:, 0]
-        with torch.no_grad():
-            previous = torch.sigmoid(refiner(frame("logits"), frame("residual"), frame("rgb"), memory))
-    raise AssertionError("a batch has at least one frame")
-
-
-def train_refiner(
-    gmm: GMM,
-    refiner_config: RefinerConfig,
-    config: RefinerTrainConfig,
-    loss_config: TrainConfig,
-    train_sequences: Sequence[TrainingSequence],
-    validate: Callable[[MaskRefiner], dict],
-    log: Callable[[str], None] = print,
-) -> dict:
-    """Train a refiner on the frozen ``gmm``'s outputs, early-stopped on ``validate(refiner)["J"]``.
-
-    Returns the checkpoint entry ``{"config", "train_config", "state_dict" (best), "metrics",
-    "step", "best_step", "history"}``; validation J of the GMM alone is the first history entry
-    (step 0: the zero-initialised refiner is the identity).
-    """
-    torch.manual_seed(config.seed)
-    refiner = MaskRefiner(refiner_config)
-    optimizer = torch.optim.AdamW(refiner.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: cosine_decay(s, config.steps))
-    logits = {s.name: sequence_logits(gmm, s) for s in train_sequences}
-    refiner.eval()
-    metrics = {k: float(v) for k, v in validate(refiner).items()}
-    history = [{"step": 0, "loss": float("nan"), **{f"val_{k}": v for k, v in metrics.items()}}]
-    best = {"J": metrics["J"], "step": 0, "metrics": metrics, "state_dict": copy.deepcopy(refiner.state_dict())}
-    log(f"refiner step 0 (GMM alone) val J {metrics['J']:.3f}")
-    began, stale, window_losses = time.monotonic(), 0, []
-    for step in range(1, config.steps + 1):
-        refiner.train()
-        batch = sample_crops(train_sequences, logits, refiner_config, config, step)
-        loss = combined_loss(unrolled_logits(refiner, batch), batch["target"], loss_config)["total"]
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        schedule.step()
-        window_losses.append(float(loss.detach()))
-        if step % config.eval_every and step < config.steps:
-            continue
-        refiner.eval()
-        metrics = {k: float(v) for k, v in validate(refiner).items()}
-        history.append({"step": step, "loss": float(np.mean(window_losses)), **{f"val_{k}": v for k, v in metrics.items()}})
-        window_losses = []
-        if metrics["J"] > best["J"]:
-            best, stale = {"J": metrics["J"], "step": step, "metrics": metrics,
-                           "state_dict": copy.deepcopy(refiner.state_dict())}, 0
-        else:
-            stale += 1
-        log(f"refiner step {step}/{config.steps} loss {history[-1]['loss']:.4f} val J {metrics['J']:.3f} "
-            f"(best {best['J']:.3f} at {best['step']}, {time.monotonic() - began:.0f} s)")
-        if stale >= config.patience:
-            break
-    return {"config": refiner_config.to_dict(), "train_config": asdict(config), "state_dict": best["state_dict"],
-            "metrics": best["metrics"], "step": int(history[-1]["step"]), "best_step": int(best["step"]),
-            "history": history}

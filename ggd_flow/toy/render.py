@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ggd_flow.geometry import backproject
 from ggd_flow.toy.raycast import Box, intersect_box, screen_rect
 from ggd_flow.toy.scene import Lighting, Look
 from ggd_flow.toy.textures import Texture, sample_texture
@@ -15,12 +16,9 @@ FACE_UV_SHIFT_M = 0.61
 
 
 def pixel_rays(intrinsics: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """Camera-frame ray directions ``[H, W, 3]`` float32 through pixel centres, with z = 1."""
-    height, width = size
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    x = (u - intrinsics[0, 2]) / intrinsics[0, 0]
-    y = (v - intrinsics[1, 2]) / intrinsics[1, 1]
-    return np.stack([x, y, np.ones_like(x)], axis=-1).astype(np.float32)
+    """Camera-frame ray directions ``[H, W, 3]`` float32 through pixel centres, with z = 1: the
+    back-projection of unit depth (computed in float64, then rounded once)."""
+    return backproject(np.ones(size, np.float64), intrinsics).astype(np.float32)
 
 
 def visible_surfaces(boxes: list[Box], pose_wc: np.ndarray, intrinsics: np.ndarray, rays: np.ndarray

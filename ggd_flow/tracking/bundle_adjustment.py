@@ -26,6 +26,10 @@ from torch import Tensor
 from ggd_flow.geometry_torch import invert_se3, se3_exp, se3_log, skew
 
 
+EDGE_CHUNK = 128
+"""Edges linearised at once in a Gauss-Newton step: bounds the Jacobians to about 30 MB at 1200 pixels per edge."""
+
+
 @dataclass
 class Graph:
     """The factors of one optimisation: directed edges i -> j with their correspondences."""
@@ -206,32 +210,44 @@ def gauss_newton_step(
     count, pixels = inverse_depth.shape
     assert fixed.shape == (count,), f"fixed is {tuple(fixed.shape)}, expected ({count},)"
     dtype, device = poses.dtype, poses.device
-    lin = reproject(poses, inverse_depth, rays, intrinsics, graph, min_depth)
-    weight = robust_weights(lin, graph, huber)  # [E, P]
     src, dst = graph.source, graph.target_frame
-
-    # Pose blocks of the normal equations, accumulated into a dense [6K, 6K] matrix.
-    # Rows are (pixel, coordinate) pairs: batched [E, 2P, 6] products are far faster than einsum here.
     edges = src.shape[0]
-    jac_src = lin.jac_source.reshape(edges, 2 * pixels, 6)
-    jac_dst = lin.jac_target.reshape(edges, 2 * pixels, 6)
-    row_weight = weight.repeat_interleave(2, dim=1)[..., None]  # [E, 2P, 1]
-    weighted_src = (jac_src * row_weight).transpose(1, 2)  # [E, 6, 2P]
-    weighted_dst = (jac_dst * row_weight).transpose(1, 2)
-    residual_rows = lin.residual.reshape(edges, 2 * pixels, 1)
-    h_ss = weighted_src @ jac_src
-    h_sd = weighted_src @ jac_dst
-    h_dd = weighted_dst @ jac_dst
-    g_s = (weighted_src @ residual_rows)[..., 0]
-    g_d = (weighted_dst @ residual_rows)[..., 0]
+    # Coupling blocks are kept per (pose, depth keyframe) pair: the edge's own source, and its target.
+    pair_keys, pair_index = torch.unique(torch.cat([src * count + src, dst * count + src]), return_inverse=True)
     hessian = torch.zeros(count, count, 6, 6, dtype=dtype, device=device)
-    hessian.index_put_((src, src), h_ss, accumulate=True)
-    hessian.index_put_((src, dst), h_sd, accumulate=True)
-    hessian.index_put_((dst, src), h_sd.transpose(1, 2), accumulate=True)
-    hessian.index_put_((dst, dst), h_dd, accumulate=True)
     gradient = torch.zeros(count, 6, dtype=dtype, device=device)
-    gradient.index_add_(0, src, g_s)
-    gradient.index_add_(0, dst, g_d)
+    information = torch.zeros(count, pixels, dtype=dtype, device=device)
+    depth_gradient = torch.zeros(count, pixels, dtype=dtype, device=device)
+    coupling = torch.zeros(len(pair_keys), pixels, 6, dtype=dtype, device=device)
+    active = 0
+    # Edges are linearised in chunks, so the Jacobians' memory is bounded whatever the graph's size.
+    for first in range(0, edges, EDGE_CHUNK):
+        chunk = slice(first, min(first + EDGE_CHUNK, edges))
+        sub = Graph(src[chunk], dst[chunk], graph.target[chunk], graph.weight[chunk])
+        lin = reproject(poses, inverse_depth, rays, intrinsics, sub, min_depth)
+        weight = robust_weights(lin, sub, huber)  # [e, P]
+        active += int(((weight > 0).sum(1) > 0).sum())
+        size = weight.shape[0]
+        # Rows are (pixel, coordinate) pairs: batched [e, 2P, 6] products are far faster than einsum here.
+        jac_src = lin.jac_source.reshape(size, 2 * pixels, 6)
+        jac_dst = lin.jac_target.reshape(size, 2 * pixels, 6)
+        row_weight = weight.repeat_interleave(2, dim=1)[..., None]  # [e, 2P, 1]
+        weighted_src = (jac_src * row_weight).transpose(1, 2)  # [e, 6, 2P]
+        weighted_dst = (jac_dst * row_weight).transpose(1, 2)
+        residual_rows = lin.residual.reshape(size, 2 * pixels, 1)
+        h_sd = weighted_src @ jac_dst
+        hessian.index_put_((sub.source, sub.source), weighted_src @ jac_src, accumulate=True)
+        hessian.index_put_((sub.source, sub.target_frame), h_sd, accumulate=True)
+        hessian.index_put_((sub.target_frame, sub.source), h_sd.transpose(1, 2), accumulate=True)
+        hessian.index_put_((sub.target_frame, sub.target_frame), weighted_dst @ jac_dst, accumulate=True)
+        gradient.index_add_(0, sub.source, (weighted_src @ residual_rows)[..., 0])
+        gradient.index_add_(0, sub.target_frame, (weighted_dst @ residual_rows)[..., 0])
+        # Depth block (diagonal) and the pose-depth coupling.
+        information.index_add_(0, sub.source, weight * (lin.jac_depth**2).sum(-1))
+        depth_gradient.index_add_(0, sub.source, weight * (lin.jac_depth * lin.residual).sum(-1))
+        weighted_depth = lin.jac_depth * weight[..., None]  # [e, P, 2]
+        coupling.index_add_(0, pair_index[chunk], (lin.jac_source * weighted_depth[..., None]).sum(2))
+        coupling.index_add_(0, pair_index[edges + first: edges + chunk.stop], (lin.jac_target * weighted_depth[..., None]).sum(2))
     if smooth_pairs is not None and len(smooth_pairs) and lambda_smooth > 0:
         residual, jac_a, jac_b = smoothness_terms(poses, smooth_pairs)
         a, b = smooth_pairs[:, 0], smooth_pairs[:, 1]
@@ -239,23 +255,10 @@ def gauss_newton_step(
             gradient.index_add_(0, row, lambda_smooth * torch.einsum("ski,sk->si", jac_row, residual))
             for (col, jac_col) in ((a, jac_a), (b, jac_b)):
                 hessian.index_put_((row, col), lambda_smooth * jac_row.transpose(1, 2) @ jac_col, accumulate=True)
-
-    # Depth block (diagonal) and pose-depth coupling, per (pose, depth keyframe) pair.
-    information = torch.zeros(count, pixels, dtype=dtype, device=device)
-    information.index_add_(0, src, (weight * (lin.jac_depth**2).sum(-1)))
-    depth_gradient = torch.zeros(count, pixels, dtype=dtype, device=device)
-    depth_gradient.index_add_(0, src, (weight * (lin.jac_depth * lin.residual).sum(-1)))
     if prior is not None:
         information = information + prior.weight
         depth_gradient = depth_gradient + prior.weight * (inverse_depth - prior.inverse_depth)
     depth_hessian = information + damping.depth
-    weighted_depth = lin.jac_depth * weight[..., None]  # [E, P, 2]
-    coupling_src = (lin.jac_source * weighted_depth[..., None]).sum(2)  # [E, P, 6]
-    coupling_dst = (lin.jac_target * weighted_depth[..., None]).sum(2)
-    pair_key = torch.cat([src * count + src, dst * count + src])
-    pair_keys, pair_index = torch.unique(pair_key, return_inverse=True)
-    coupling = torch.zeros(len(pair_keys), pixels, 6, dtype=dtype, device=device)
-    coupling.index_add_(0, pair_index, torch.cat([coupling_src, coupling_dst]))
     pair_pose, pair_frame = pair_keys // count, pair_keys % count
 
     # Schur complement: reduced = H - E C^-1 E^T, rhs = g - E C^-1 v, keyframe by keyframe.
@@ -285,7 +288,6 @@ def gauss_newton_step(
     back = torch.zeros(count, pixels, dtype=dtype, device=device)
     back.index_add_(0, pair_frame, torch.einsum("npi,ni->np", coupling, pose_update[pair_pose]))
     depth_update = -(depth_gradient + back) * inverse_c
-    active = int(((weight > 0).sum(1) > 0).sum())
     return StepResult(pose_update, depth_update, information, active)
 
 

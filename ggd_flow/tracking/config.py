@@ -53,13 +53,13 @@ class TrackingConfig:
     """Keyframes gathered before the first joint optimisation (DROID waits for 8)."""
     warmup_iterations: int = 15
     """Gauss-Newton iterations of that first optimisation."""
-    window: int = 25
-    """Keyframes in the frontend's sliding window (DROID: 25)."""
+    window: int = 12
+    """Keyframes in the frontend's sliding window (DROID: 25; 12 measured as accurate here, and cheaper)."""
     fixed_in_window: int = 2
     """Oldest keyframes of a full window whose poses stay fixed (they hold the gauge and the scale)."""
     temporal_radius: int = 3
     """Each keyframe is linked both ways to this many previous keyframes."""
-    frontend_iterations: int = 4
+    frontend_iterations: int = 3
     """Gauss-Newton iterations after each new keyframe."""
     backend_iterations: int = 12
     """Iterations of the final global optimisation over all keyframes."""

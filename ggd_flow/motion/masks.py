@@ -1,0 +1,85 @@
+"""The masks stage's settings and bookkeeping: which model (shipped or trained), where the shipped
+weights are, and the attributes that describe a masks artifact.
+
+Imports neither torch nor OpenCV at module level, so the stage can ask for the model's file while the engine
+plans (the shipped weights are part of the masks stage's fingerprint). The prediction itself is
+:func:`ggd_flow.motion.infer.predict_stored_sequence`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ggd_flow.config import config_from_dict
+from ggd_flow.errors import CatalogError, InputDataError
+
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights"
+"""Folder of the shipped motion models, ``gmm_<backbone>.pt``."""
+MODEL_CHOICES = ("shipped", "trained")
+
+
+def check_dilation_radius(radius: object, key: str) -> None:
+    """Raise CatalogError naming ``key`` unless ``radius`` is an integer >= 0 (a disk radius in pixels)."""
+    if isinstance(radius, bool) or not isinstance(radius, int) or radius < 0:
+        raise CatalogError(f"{key} is {radius!r}; it must be an integer >= 0")
+
+
+@dataclass(frozen=True)
+class MasksConfig:
+    """The masks stage's settings (catalog block ``masks:``)."""
+
+    model: str = "shipped"
+    """shipped: ``ggd_flow/motion/weights/gmm_<backbone>.pt``; trained: the ``gmm_train`` stage's model."""
+    dilation_radius: int = 2
+    """Disk radius (pixels) the Otsu mask is dilated by."""
+
+    def __post_init__(self) -> None:
+        if self.model not in MODEL_CHOICES:
+            raise CatalogError(f"masks.model is '{self.model}'; use one of {list(MODEL_CHOICES)}")
+        check_dilation_radius(self.dilation_radius, "masks.dilation_radius")
+
+    @classmethod
+    def from_params(cls, params: dict) -> "MasksConfig":
+        """Build from the catalog's ``masks:`` block; unknown keys are an error naming them."""
+        return config_from_dict(cls, params, "params.masks")
+
+
+def shipped_model_path(backbone: str) -> Path:
+    """Where the shipped model for ``backbone`` features is (whether or not it exists)."""
+    return SHIPPED_WEIGHTS / f"gmm_{backbone}.pt"
+
+
+def existing_shipped_model(backbone: str) -> Path:
+    """:func:`shipped_model_path`, or InputDataError naming the shipped models and what to do."""
+    path = shipped_model_path(backbone)
+    if not path.exists():
+        shipped = sorted(p.stem.removeprefix("gmm_") for p in SHIPPED_WEIGHTS.glob("gmm_*.pt"))
+        raise InputDataError(
+            f"no shipped motion model for backbone '{backbone}' ({path} is absent; shipped: {shipped}); "
+            "train one with masks.model=trained (runs gmm_train), or use features.backbone=alike-n"
+        )
+    return path
+
+
+def mask_attributes(config: MasksConfig, model_file: Path, model_sha256: str, checkpoint: dict, model: Any,
+                    refiner: Any | None) -> dict:
+    """The attributes of a masks artifact made by ``model`` (a GMM) and ``refiner`` (or None) from
+    ``checkpoint`` (read from ``model_file``, whose content hashes to ``model_sha256``)."""
+    from ggd_flow.motion.postprocess import describe_rule  # OpenCV: not while planning
+
+    return {
+        "model": config.model,
+        "model_file": Path(model_file).name,
+        "model_sha256": model_sha256,
+        "backbone": checkpoint.get("backbone"),
+        "queue_length": model.config.queue_length,
+        "motion_cue": model.config.cue_channels > 0,
+        "mask_feedback": model.config.mask_feedback,
+        "pixel_refiner": refiner is not None,
+        "refiner_memory": refiner is not None and refiner.config.use_previous,
+        "threshold_rule": describe_rule(),
+        "dilation_radius": config.dilation_radius,
+        "causal": True,
+    }
