@@ -124,7 +124,7 @@ def test_ingest_config_and_resolution_override():
     assert IngestConfig.from_params({"resolution": None}).resolution is None
     with pytest.raises(CatalogError, match=r"params.ingest.assoc_max_dt must be a positive number"):
         IngestConfig.from_params({"assoc_max_dt": -1})
-    with pytest.raises(CatalogError, match=r"params.ingest: unknown key 'resolutoin'"):
+    with pytest.raises(CatalogError, match=r"unknown key\(s\) \['resolutoin'\] in params.ingest"):
         IngestConfig.from_params({"resolutoin": 3})
     with pytest.raises(CatalogError, match=r"skip_bad_frames must be true or false"):
         IngestConfig.from_params({"skip_bad_frames": "yes"})

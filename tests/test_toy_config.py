@@ -27,7 +27,7 @@ def test_from_options_turns_lists_into_tuples_so_configs_compare_and_hash():
 
 
 def test_unknown_option_is_named_with_its_origin():
-    with pytest.raises(CatalogError, match=r"catalog sequence 'toy_x'.*unknown toy option 'mover'.*movers"):
+    with pytest.raises(CatalogError, match=r"unknown key\(s\) \['mover'\] in catalog sequence 'toy_x' \(toy options\).*movers"):
         ToyConfig.from_options({"mover": 2}, where="catalog sequence 'toy_x'")
 
 

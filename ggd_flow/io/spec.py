@@ -11,6 +11,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ggd_flow.config import reject_unknown_keys
 from ggd_flow.errors import CatalogError
 
 _COMMON_KEYS = frozenset({"source", "path", "camera", "resolution"})
@@ -131,9 +132,7 @@ class IngestConfig:
     @classmethod
     def from_params(cls, params: dict, spec: SequenceSpec | None = None) -> "IngestConfig":
         where = "params.ingest"
-        unknown = sorted(set(params) - {"resolution", "assoc_max_dt", "skip_bad_frames"})
-        if unknown:
-            raise CatalogError(f"{where}: unknown key '{unknown[0]}'; allowed: resolution, assoc_max_dt, skip_bad_frames")
+        reject_unknown_keys(cls, params, where)
         resolution = _resolution(params.get("resolution", cls.resolution), f"{where}.resolution")
         if spec is not None and spec.resolution != "unset":
             resolution = spec.resolution

@@ -8,6 +8,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
+from ggd_flow.config import reject_unknown_keys
 from ggd_flow.errors import CatalogError
 
 CATALOG_ENTRY_KEYS = frozenset({"source", "path", "params"})
@@ -76,10 +77,7 @@ class ToyConfig:
         if not isinstance(options, dict):
             raise CatalogError(f"{where}: expected a mapping of toy options, got {type(options).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(options) - known - CATALOG_ENTRY_KEYS)
-        if unknown:
-            raise CatalogError(
-                f"{where}: unknown toy option '{unknown[0]}'; known options are {', '.join(sorted(known))}")
+        reject_unknown_keys(cls, options, f"{where} (toy options)", ignore=CATALOG_ENTRY_KEYS)
         try:
             return cls(**{key: _coerce(key, value) for key, value in options.items() if key in known})
         except CatalogError as error:
