@@ -160,7 +160,7 @@ params:
     min_depth: 0.25          # points nearer than this (normalised scale) are dropped (DROID 0.25)
     refine_iterations: 5     # motion-only Gauss-Newton iterations per non-keyframe
     device: cpu              # cpu | cuda
-    threads: 1               # torch threads of the solver (one is fastest on these small systems, docs/tracking.md)
+    threads: 0               # torch threads of the solver (0: the worker's share of the cores; docs/tracking.md)
   mapping:
     init_opacity: 0.5        # opacity of a newly inserted Gaussian
     knn_k: 10                # static neighbours used to fill occluded pixels

@@ -11,6 +11,7 @@ settings (validation) and which did not (test).
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -44,7 +45,7 @@ VARIANTS = {
 def track_one(catalog, seq: str, overrides: dict) -> dict | None:
     base = dict(catalog.params.get("tracking", {}))
     config = TrackingConfig.from_params({**base, **overrides})
-    torch.set_num_threads(config.threads)  # as the track stage does: more threads are slower on these small systems
+    torch.set_num_threads(config.threads or len(os.sched_getaffinity(0)))  # as the track stage does
     ds = lambda name: catalog.dataset(name, seq)  # noqa: E731
     if (config.masks == "gt" and not ds("gt_masks").exists()) or (config.depth_prior == "gt" and not ds("gt_depth").exists()):
         return None

@@ -43,7 +43,8 @@ def run(ctx: StepContext) -> dict:
     from ggd_flow.tracking.tracker import track_sequence
 
     config = TrackingConfig.from_params(dict(ctx.param("tracking")))
-    torch.set_num_threads(max(1, min(config.threads, ctx.threads or config.threads)))
+    if config.threads:  # 0 keeps the worker's share, which the engine's thread hook has set
+        torch.set_num_threads(config.threads)
     frames = ctx.load("frames")  # [N, H, W, 3] uint8, lazy
     index = ctx.load("frames_index")
     count, height, width = frames.shape[:3]

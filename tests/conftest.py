@@ -20,7 +20,7 @@ def shared_dir() -> Path:
 
 @pytest.fixture(scope="module")
 def one_torch_thread():
-    """As the track stage does: the solver's systems are tiny and thread start-up would dominate (13x slower on two)."""
+    """Test-sized solver systems are tiny: on two threads, thread start-up dominates (5.4 s against 0.4 s for one test)."""
     import torch
 
     threads = torch.get_num_threads()

@@ -81,8 +81,9 @@ class TrackingConfig:
     """Gauss-Newton iterations of the motion-only refinement of each non-keyframe."""
     device: str = "cpu"
     """cpu | cuda (the solver's tensors)."""
-    threads: int = 1
-    """torch threads for the solver (1: small systems are fastest on one thread here, docs/tracking.md)."""
+    threads: int = 0
+    """torch threads for the solver (0: the worker's share of the cores; two measured 1.4x faster than one here,
+    docs/tracking.md)."""
 
     def __post_init__(self):
         choices = {"masks": MASK_SOURCES, "static_weight": STATIC_WEIGHTS, "depth_prior": DEPTH_PRIORS, "flow_preset": FLOW_PRESETS}
@@ -95,8 +96,8 @@ class TrackingConfig:
             raise CatalogError("tracking.depth_prior: external needs tracking.depth_prior_path (a folder of depth PNGs or a zarr array)")
         if self.device not in ("cpu", "cuda"):
             raise CatalogError(f"tracking.device is {self.device!r}; use cpu or cuda")
-        integers = ("grid_stride", "keyframe_every", "window", "temporal_radius", "warmup_keyframes", "fixed_in_window", "threads")
-        counts = ("warmup_iterations", "frontend_iterations", "backend_iterations", "proximity_edges", "refine_iterations")
+        integers = ("grid_stride", "keyframe_every", "window", "temporal_radius", "warmup_keyframes", "fixed_in_window")
+        counts = ("warmup_iterations", "frontend_iterations", "backend_iterations", "proximity_edges", "refine_iterations", "threads")
         for key in integers + counts:
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < (0 if key in counts else 1):
