@@ -1,4 +1,4 @@
-"""The ``ggd-flow`` command line: run, status, show, list, toy, masks-report, ate, composite.
+"""The ``ggd-flow`` command line: run, status, show, list, params, clean, toy, masks-report, ate, composite.
 
 Only light modules are imported at start-up so that ``status`` and a no-op ``run`` stay fast;
 stages import torch and friends when they actually run.
@@ -9,9 +9,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shlex
 import sys
 from pathlib import Path
 
+from ggd_flow import __version__
 from ggd_flow.errors import GGDError
 
 
@@ -29,6 +31,7 @@ def _common(parser: argparse.ArgumentParser, suppress: bool) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ggd-flow", description="GGD-SLAM as a pipeline of cached stages.")
+    parser.add_argument("--version", action="version", version=f"ggd-flow {__version__}")
     _common(parser, suppress=False)
     commands = parser.add_subparsers(dest="command", required=True)
 
@@ -61,6 +64,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     listing = commands.add_parser("list", help="sequences, stages and datasets")
     _common(listing, suppress=True)
+
+    params = commands.add_parser("params", help="effective parameters after every overlay, each with where it came from")
+    _common(params, suppress=True)
+    params.add_argument("--seq", metavar="NAME", help="include this sequence's own params: overlay")
+
+    clean = commands.add_parser("clean", help="remove artifacts and manifests of the selected steps (under the data directory only)")
+    _common(clean, suppress=True)
+    clean.add_argument("--stage", action="append", metavar="NAME", help="stage whose outputs to remove (repeatable; default: all)")
+    clean.add_argument("--seq", action="append", metavar="NAME",
+                       help="sequence name or glob (repeatable; default: all, and then global stages too)")
+    clean.add_argument("--dry-run", action="store_true", help="print what would be removed, remove nothing")
+    clean.add_argument("--lock-wait", type=float, default=None, metavar="SECONDS",
+                       help="how long to wait for another run on the same data dir (default: as long as it takes)")
 
     toy = commands.add_parser("toy", help="write a synthetic dynamic scene in the TUM layout")
     _common(toy, suppress=True)
@@ -130,6 +146,105 @@ def cmd_run(args) -> int:
 
             run_sequential(pipeline, plan)
     print(f"done: {len(plan)} step(s)")
+    _print_next_steps(pipeline, plan)
+    return 0
+
+
+def _print_next_steps(pipeline, plan) -> None:
+    """Where the outputs of this run are and what to look at next."""
+    catalog = pipeline.catalog
+    print(f"outputs are under {catalog.data_dir}:")
+    ran: dict[str, list] = {}
+    for step in plan:
+        ran.setdefault(step.key[0], []).append(step.key[1])
+    example = None
+    for name, seqs in ran.items():
+        for output in pipeline.stages[name].outputs:
+            pattern = str(catalog.datasets[output]["filepath"])
+            print(f"  {name:<10} {output:<13} {pattern}")
+            example = (output, seqs[0])
+    print("next: ggd-flow status  (what is fresh, stale or missing)")
+    if example:
+        output, seq = example
+        print(f"      ggd-flow show {output}" + (f" --seq {seq}" if seq else "") + "  (shape, dtype, statistics or a table's head)")
+    if "evaluate" in ran:
+        folders = sorted({str(catalog.datasets[o]["filepath"]).split("/")[0] + "/" for o in pipeline.stages["evaluate"].outputs})
+        print(f"      evaluation tables: {', '.join(str(catalog.data_dir / f) + '/' for f in folders)}")
+
+
+def _resume_command(args, key) -> str:
+    """The ``ggd-flow run`` invocation that resumes this run at step ``key``: the user's catalogs, data dir and params kept."""
+    words = ["ggd-flow"]
+    if args.base_catalog:
+        words += ["--base-catalog", args.base_catalog]
+    for extra in args.catalog or []:
+        words += ["--catalog", extra]
+    if args.data_dir:
+        words += ["--data-dir", args.data_dir]
+    for override in args.params or []:
+        words += ["--params", override]
+    words += ["run", "--stage", key[0]]
+    if key[1] is not None:
+        words += ["--seq", key[1]]
+    return " ".join(shlex.quote(word) for word in words)
+
+
+def cmd_params(args) -> int:
+    import yaml
+
+    from ggd_flow.engine.catalog import parameter_sources
+
+    catalog = _catalog(args)
+    rows = parameter_sources(catalog, args.seq)
+    texts = []
+    for _, value, _ in rows:
+        text = yaml.safe_dump(value, default_flow_style=True, width=10**6).strip()
+        texts.append(text[:-4].strip() if text.endswith("\n...") else text)
+    width = max((len(f"{k}: {t}") for (k, _, _), t in zip(rows, texts)), default=0)
+    for (dotted, _, source), text in zip(rows, texts):
+        print(f"{f'{dotted}: {text}':<{width}}  # from {source}")
+    return 0
+
+
+def cmd_clean(args) -> int:
+    from ggd_flow.engine.lock import data_dir_lock
+    from ggd_flow.engine.runner import Pipeline, _remove, step_label
+
+    catalog = _catalog(args)
+    pipeline = Pipeline(catalog)
+    for name in args.stage or []:
+        if name not in pipeline.stages:
+            raise GGDError(f"unknown stage '{name}'; stages: {', '.join(pipeline.stages)}")
+    seqs = catalog.select_sequences(args.seq)
+    root = catalog.data_dir.resolve()
+    targets: list[tuple[str, Path]] = []
+    for name in args.stage or list(pipeline.stages):
+        stage = pipeline.stages[name]
+        if not stage.per_sequence and args.seq:
+            continue  # a global step belongs to no one sequence
+        for key in pipeline.steps_of(name, seqs):
+            targets.append((step_label(key), pipeline.manifest_path(key)))  # the manifest first: never trusted without outputs
+            targets += [(step_label(key), catalog.dataset(output, key[1]).filepath) for output in stage.outputs]
+    outside = [str(path) for _, path in targets if not path.resolve().is_relative_to(root) or path.resolve() == root]
+    if outside:
+        raise GGDError(f"refusing to clean: {', '.join(outside)} is outside the data directory {root}; "
+                       "remove it by hand, or narrow the selection with --stage/--seq")
+    verb = "would remove" if args.dry_run else "removing"
+    removed = 0
+    with data_dir_lock(catalog.data_dir, args.lock_wait):
+        for label, path in targets:
+            if not (path.exists() or path.is_symlink()):
+                continue
+            print(f"{verb} {label}: {path}")
+            removed += 1
+            if not args.dry_run:
+                _remove(path)
+    if not removed:
+        print("nothing to remove")
+    elif args.dry_run:
+        print(f"dry run: {removed} path(s) would be removed; nothing was removed")
+    else:
+        print(f"removed {removed} path(s); 'ggd-flow run' rebuilds them")
     return 0
 
 
@@ -260,7 +375,7 @@ def cmd_ate(args) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "status": cmd_status, "list": cmd_list, "show": cmd_show, "toy": cmd_toy, "masks-report": cmd_masks_report,
+COMMANDS = {"run": cmd_run, "status": cmd_status, "list": cmd_list, "params": cmd_params, "clean": cmd_clean, "show": cmd_show, "toy": cmd_toy, "masks-report": cmd_masks_report,
             "ate": cmd_ate, "composite": cmd_composite}
 
 
@@ -272,8 +387,11 @@ def main(argv: list[str] | None = None) -> int:
     except GGDError as exc:
         from ggd_flow.engine.runner import StepFailed
 
+        if isinstance(exc, StepFailed):
+            print(f"error: {exc.with_resume(_resume_command(args, exc.key))}", file=sys.stderr)
+            return 1
         print(f"error: {exc}", file=sys.stderr)
-        return 1 if isinstance(exc, StepFailed) else 2
+        return 2
     except KeyboardInterrupt:
         print("interrupted; completed steps are kept, the next run redoes the rest", file=sys.stderr)
         return 130

@@ -281,3 +281,41 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
     for name in sequences:
         catalog.params_for(name)  # surface bad per-sequence references at load time
     return catalog
+
+
+def _leaves(tree: Any, prefix: str = "") -> list[tuple[str, Any]]:
+    """``{"a": {"b": 1}}`` -> [("a.b", 1)]; an empty mapping is a leaf of its own."""
+    if isinstance(tree, dict) and tree:
+        out = []
+        for key, value in tree.items():
+            out += _leaves(value, f"{prefix}{key}.")
+        return out
+    return [(prefix.rstrip("."), tree)]
+
+
+def parameter_sources(catalog: Catalog, seq: str | None = None) -> list[tuple[str, Any, str]]:
+    """The effective parameters (for ``seq``, or the global ones) as (dotted key, value, source).
+
+    The source is the last overlay that set the value: a catalog file's name, ``sequence S`` or
+    ``--params``. Layers are replayed in the order :func:`load_catalog` and
+    :meth:`Catalog.params_for` merge them; a non-mapping value replaces the whole subtree below it.
+    """
+    layers: list[tuple[str, dict]] = [(Path(f).name, _read_yaml(Path(f)).get("params") or {}) for f in catalog.spec.files]
+    if seq is not None:
+        if seq not in catalog.sequences:
+            raise CatalogError(f"unknown sequence '{seq}'; known: {', '.join(catalog.sequences) or 'none'}")
+        layers.append((f"sequence {seq}", catalog.sequences[seq].get("params") or {}))
+    overrides: dict = {}
+    for key, value in catalog._overrides:
+        _set(overrides, key, value)
+    layers.append(("--params", overrides))
+    sources: dict[str, str] = {}
+    for name, tree in layers:
+        for dotted, _ in _leaves(tree):
+            if not dotted:
+                continue
+            for known in [k for k in sources if k.startswith(dotted + ".") or dotted.startswith(k + ".")]:
+                del sources[known]  # a replaced subtree, or a scalar a mapping replaced
+            sources[dotted] = name
+    effective = catalog.params_for(seq)
+    return [(dotted, value, sources.get(dotted, "?")) for dotted, value in _leaves(effective) if dotted]

@@ -41,6 +41,9 @@ def step_label(key: StepKey) -> str:
     return f"{key[0]}[{key[1]}]" if key[1] is not None else key[0]
 
 
+RESUME_PREFIX = "resume with: "
+
+
 class StepFailed(GGDError):
     """A step raised: the message names stage, sequence, frame and the command that resumes."""
 
@@ -50,10 +53,15 @@ class StepFailed(GGDError):
         if frame is not None:
             where += f" at frame {frame}"
         resume = f"ggd-flow run --stage {stage}" + (f" --seq {seq}" if seq else "")
-        super().__init__(f"{where}: {cause}\n{detail}fix the cause, then resume with: {resume}")
+        super().__init__(f"{where}: {cause}\n{detail}fix the cause, then {RESUME_PREFIX}{resume}")
         self.key = key
         self.frame = frame
         self.cause = cause
+
+    def with_resume(self, command: str) -> str:
+        """The message with its resume command replaced by ``command`` (the caller knows the exact invocation)."""
+        head, found, _ = str(self).rpartition(RESUME_PREFIX)
+        return f"{head}{found}{command}" if found else str(self)
 
     def __reduce__(self):
         # Travels back from dask workers: rebuild from the final message, not the live cause.
