@@ -7,6 +7,8 @@ import shlex
 from pathlib import Path
 from types import SimpleNamespace
 
+import pytest
+
 import ggd_flow
 from conftest import run_cli
 
@@ -81,6 +83,8 @@ def test_params_shows_every_overlay_and_its_source(fake_catalog):
 def test_parameter_sources_replaced_subtree(tmp_path, fake_catalog):
     from ggd_flow.engine.catalog import load_catalog, parameter_sources
 
+    # The default catalog declares make.extra as a section; overlays may only set declared parameters.
+    fake_catalog.write_text(fake_catalog.read_text().replace("fail_at: -1}", "fail_at: -1, extra: {a: 0}}"))
     over = tmp_path / "over.yaml"
     over.write_text("params:\n  make: {value: 1, sleep_s: 0.0, fail_at: -1, extra: {a: 1}}\n")
     again = tmp_path / "again.yaml"
@@ -154,3 +158,15 @@ def test_end_of_run_points_at_the_evaluation_tables(capsys, tmp_path):
     out = capsys.readouterr().out
     assert f"evaluation tables: {tmp_path / '07_eval'}/" in out
     assert "ggd-flow show metrics --seq s1" in out
+
+
+@pytest.mark.parametrize("overlay", [
+    "params:\n  masks:\n    dilation_radus: 3\n",
+    "extend: true\nsequences:\n  extra_toy:\n    source: toy\n    params:\n      masks:\n        dilation_radus: 3\n",
+])
+def test_a_misspelled_parameter_in_a_catalog_is_refused_like_on_the_command_line(tmp_path, overlay):
+    extra = tmp_path / "extra.yaml"
+    extra.write_text(overlay)
+    result = run_cli("--catalog", str(extra), "--data-dir", str(tmp_path / "data"), "run", "--dry-run", check=False)
+    assert result.returncode == 2
+    assert "params.masks.dilation_radus is not a parameter; did you mean masks.dilation_radius?" in result.stderr

@@ -103,17 +103,14 @@ def test_second_run_is_a_noop_and_params_invalidate(trained):
     assert steps == [("gmm_train", None), ("masks", "toy_walker_ci")]
 
 
-def test_unknown_keys_of_the_masks_and_gmm_blocks_are_named(trained, tmp_path):
-    """A catalog file's key no config knows fails, naming it (--params already refuses unknown keys)."""
-    overlay = tmp_path / "typo.yaml"
-    overlay.write_text("extend: true\nparams:\n  masks:\n    dilation: 3\n  gmm:\n    stepz: 3\n")
-    data_dir = tmp_path / "data"
-    shutil.copytree(trained, data_dir)
-    p = Pipeline(load_catalog([ROOT / "catalog.yaml", ROOT / "catalogs" / "ci.yaml", overlay], TRAIN, data_dir))
-    with pytest.raises(CatalogError, match=r"unknown key\(s\) \['dilation'\] in params.masks"):
-        p.plan(stage="masks")
-    with pytest.raises(StepFailed, match=r"unknown key\(s\) \['stepz'\] in params.gmm"):
-        run(p, only="gmm_train", force=True)
+def test_unknown_keys_of_the_masks_and_gmm_blocks_are_named(tmp_path):
+    """A catalog file's key the default catalog does not declare fails when the catalog loads, naming it
+    (--params refuses unknown keys the same way)."""
+    for block, typo, meant in (("masks", "dilation", "masks.dilation_radius"), ("gmm", "stepz", "gmm.steps")):
+        overlay = tmp_path / f"typo_{block}.yaml"
+        overlay.write_text(f"extend: true\nparams:\n  {block}:\n    {typo}: 3\n")
+        with pytest.raises(CatalogError, match=rf"params\.{block}\.{typo} is not a parameter; did you mean {meant}\?"):
+            load_catalog([ROOT / "catalog.yaml", ROOT / "catalogs" / "ci.yaml", overlay], TRAIN, tmp_path / "data")
 
 
 def test_model_for_other_features_is_refused(trained, tmp_path):

@@ -261,6 +261,8 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
         params = data.get("params") or {}
         if not isinstance(params, dict):
             raise CatalogError(f"catalog file {path}: 'params' must be a mapping")
+        if index > 0:
+            _check_known_parameters(params, raw_params, f"catalog file {path}")
         raw_params = deep_merge(raw_params, params)
     parsed = [parse_override(text) for text in overrides or []]
     for key, _ in parsed:
@@ -273,6 +275,7 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
         for key in entry.get("params", {}):
             if key not in raw_params:
                 raise CatalogError(f"sequence '{name}': params.{key} is not a parameter section; known: {', '.join(raw_params)}")
+        _check_known_parameters(entry.get("params", {}), raw_params, f"sequence '{name}'")
     root = (data_dir if data_dir is not None else files[0].parent / "data").resolve()
     spec = CatalogSpec([str(f) for f in files], list(overrides or []), str(root))
     catalog = Catalog(sequences, datasets, resolve_references(with_overrides), root, spec, pipeline)
@@ -281,6 +284,20 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
     for name in sequences:
         catalog.params_for(name)  # surface bad per-sequence references at load time
     return catalog
+
+
+def _check_known_parameters(params: dict, known: dict, where: str) -> None:
+    """An overlay may only set parameters the default catalog declares: a misspelled key is refused, as on --params."""
+    import difflib
+
+    if not params:
+        return
+    declared = [key for key, _ in _leaves(known)]
+    for key, _ in _leaves(params):
+        if lookup(known, key, _MISSING) is _MISSING:
+            close = difflib.get_close_matches(key, declared, n=1)
+            hint = f"; did you mean {close[0]}?" if close else "; see 'params:' in catalog.yaml for the known ones"
+            raise CatalogError(f"{where}: params.{key} is not a parameter{hint}")
 
 
 def _leaves(tree: Any, prefix: str = "") -> list[tuple[str, Any]]:
