@@ -21,11 +21,11 @@ def mask_inputs(ctx: StepContext) -> list[InputRef]:
 
 def external_depth_files(ctx: StepContext) -> list:
     """With an external depth prior, its files enter the fingerprint: new depth maps re-run tracking."""
-    from pathlib import Path
+    from ggd_flow.tracking.config import TrackingConfig
 
-    if ctx.param("tracking.depth_prior") != "external" or not ctx.param("tracking.depth_prior_path"):
+    path = TrackingConfig.from_params(dict(ctx.param("tracking"))).external_depth_path(ctx.seq)
+    if path is None:
         return []
-    path = Path(str(ctx.param("tracking.depth_prior_path")).replace("{seq}", ctx.seq))
     return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else ([path] if path.exists() else [])
 
 
@@ -33,14 +33,15 @@ def run(ctx: StepContext) -> dict:
     import numpy as np
     import pandas as pd
     import torch
+    import zarr
 
-    from ggd_flow.engine.datasets import create_zarr_array
     from ggd_flow.errors import InputDataError
     from ggd_flow.geometry import intrinsics_from_attrs, intrinsics_to_attrs
     from ggd_flow.io.poses import pose_columns
     from ggd_flow.tracking.config import TrackingConfig
     from ggd_flow.tracking.inputs import prior_depth_frames, static_weight_frames
     from ggd_flow.tracking.tracker import track_sequence
+    from ggd_flow.zarr_arrays import create_zarr_array
 
     config = TrackingConfig.from_params(dict(ctx.param("tracking")))
     if config.threads:  # 0 keeps the worker's share, which the engine's thread hook has set
@@ -82,8 +83,6 @@ def run(ctx: StepContext) -> dict:
     create_zarr_array(depth_path, "confidence", (len(result.keyframe_frames), rows, cols), "float32",
                       {"meaning": "sum of the final robust weights of the observations of each grid pixel (0: unobserved)"})[:] = result.keyframe_confidence
     create_zarr_array(depth_path, "grid_pixels", (rows, cols, 2), "float32", {"meaning": "pixel (u, v) of each depth sample"})[:] = result.grid_pixels
-    import zarr
-
     zarr.open_group(str(depth_path), mode="a", zarr_format=3).attrs.update(attrs)
     log_table = pd.DataFrame(result.log, columns=["phase", "keyframes", "window", "iteration", "cost", "accepted", "active_edges", "seconds"])
     ctx.save("tracking_log", log_table)

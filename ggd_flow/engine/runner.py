@@ -28,7 +28,7 @@ from typing import Any, Iterable
 from ggd_flow import __version__
 from ggd_flow.engine.catalog import Catalog, CatalogSpec, lookup
 from ggd_flow.engine.fingerprint import FileHashCache, stable_hash
-from ggd_flow.engine.stage import InputRef, Stage, StepContext
+from ggd_flow.engine.stage import InputRef, Stage, StepContext, manifest_file
 from ggd_flow.errors import CatalogError, GGDError, MissingInputError, NotImplementedStageError
 
 StepKey = tuple[str, "str | None"]
@@ -171,7 +171,7 @@ class Pipeline:
 
     # -- fingerprints and manifests ----------------------------------------------------------
     def manifest_path(self, key: StepKey) -> Path:
-        return self.manifest_root / key[0] / f"{key[1] if key[1] is not None else '_global'}.json"
+        return manifest_file(self.catalog.data_dir, key[0], key[1])
 
     def read_manifest(self, key: StepKey) -> dict | None:
         try:

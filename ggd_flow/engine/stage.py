@@ -20,6 +20,11 @@ if TYPE_CHECKING:
     from ggd_flow.engine.catalog import Catalog
 
 
+def manifest_file(data_dir: Path, stage_name: str, seq: str | None) -> Path:
+    """Where the manifest of step (stage, seq) lives: ``manifests/{stage}/{seq}.json`` (``_global`` for global stages)."""
+    return Path(data_dir) / "manifests" / stage_name / f"{seq if seq is not None else '_global'}.json"
+
+
 @dataclass(frozen=True)
 class InputRef:
     """One artifact a step reads: dataset ``name`` of sequence ``seq`` (None for global datasets)."""
@@ -118,8 +123,7 @@ class StepContext:
         import json
 
         seq = self.seq if seq == "__same__" else seq
-        # Same layout as Pipeline.manifest_path.
-        path = self.catalog.data_dir / "manifests" / stage_name / f"{seq if seq is not None else '_global'}.json"
+        path = manifest_file(self.catalog.data_dir, stage_name, seq)
         try:
             return json.loads(path.read_text())
         except (OSError, ValueError):

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ggd_flow.geometry_torch import invert_se3, se3_exp, se3_log, skew
+from ggd_flow.geometry_torch import backproject, invert_se3, se3_exp, se3_log, skew
 
 
 EDGE_CHUNK = 128
@@ -70,8 +70,8 @@ def normalised_rays(pixels: Tensor, intrinsics: Tensor) -> Tensor:
     """``pixels [P, 2]`` (u, v), ``intrinsics [4]`` (fx, fy, cx, cy) -> rays ``[P, 3]`` (x, y, 1)."""
     assert pixels.ndim == 2 and pixels.shape[1] == 2, f"pixels are [P, 2], got {tuple(pixels.shape)}"
     assert intrinsics.shape == (4,), f"intrinsics are (fx, fy, cx, cy), got {tuple(intrinsics.shape)}"
-    fx, fy, cx, cy = intrinsics
-    return torch.stack([(pixels[:, 0] - cx) / fx, (pixels[:, 1] - cy) / fy, torch.ones_like(pixels[:, 0])], dim=-1)
+    # The point at unit depth is the ray (x, y, 1).
+    return backproject(pixels, torch.ones_like(pixels[:, 0]), intrinsics)
 
 
 def huber_weight(norm: Tensor, threshold: float) -> Tensor:

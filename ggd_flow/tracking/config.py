@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 from ggd_flow.config import config_from_dict
 from ggd_flow.errors import CatalogError
@@ -121,6 +122,12 @@ class TrackingConfig:
             raise CatalogError(f"tracking.fixed_in_window is {self.fixed_in_window}; use 1 .. window - 1")
         if self.warmup_keyframes < 2:
             raise CatalogError(f"tracking.warmup_keyframes is {self.warmup_keyframes}; use at least 2")
+
+    def external_depth_path(self, seq: str) -> Path | None:
+        """``depth_prior_path`` for sequence ``seq`` (its ``{seq}`` replaced); None without an external prior."""
+        if self.depth_prior != "external":
+            return None
+        return Path(str(self.depth_prior_path).replace("{seq}", seq))
 
     @classmethod
     def from_params(cls, params: dict) -> "TrackingConfig":

@@ -5,7 +5,6 @@ Arrays come in opened (lazy zarr arrays or anything indexable by frame); frames 
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
@@ -68,4 +67,4 @@ def prior_depth_frames(
         return (np.asarray(gt_depth[index], np.float32) for index in range(shape[0]))
     from ggd_flow.io.external_depth import external_depth_frames
 
-    return external_depth_frames(Path(str(config.depth_prior_path).replace("{seq}", seq)), source_files, shape[1:])
+    return external_depth_frames(config.external_depth_path(seq), source_files, shape[1:])

@@ -291,8 +291,7 @@ class Tracker:
             else:
                 values.append(frame.prior.reshape(-1))
                 weights.append(self.config.lambda_depth * frame.static.reshape(-1) * (frame.prior.reshape(-1) > 0))
-        as_tensor = lambda rows: torch.as_tensor(np.stack(rows), dtype=DTYPE, device=self.device)  # noqa: E731
-        return DepthPrior(as_tensor(values), as_tensor(weights))
+        return DepthPrior(*(torch.as_tensor(np.stack(rows), dtype=DTYPE, device=self.device) for rows in (values, weights)))
 
     def _add_proximity_edges(self) -> int:
         """Backend edges from each keyframe to older, non-adjacent keyframes that still overlap.
