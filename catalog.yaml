@@ -38,10 +38,16 @@ datasets:
   keyframes:     {type: parquet,        filepath: "05_tracking/{seq}/keyframes.parquet"}
   keyframe_depth: {type: zarr,          filepath: "05_tracking/{seq}/keyframe_depth.zarr"}
   tracking_log:  {type: parquet,        filepath: "05_tracking/{seq}/optimisation_log.parquet"}
-  gaussians:     {type: ply,            filepath: "06_map/{seq}/gaussians.ply"}
+  gaussians:     {type: ply,            filepath: "06_map/{seq}/point_cloud.ply"}
   renders:       {type: zarr,           filepath: "06_map/{seq}/renders.zarr"}
+  uncertainty:   {type: zarr,           filepath: "06_map/{seq}/uncertainty.zarr"}
+  mapping_log:   {type: parquet,        filepath: "06_map/{seq}/mapping_log.parquet"}
   metrics:       {type: parquet,        filepath: "07_eval/{seq}.parquet"}
-  report:        {type: json,           filepath: "08_reporting/summary.json"}
+  render_metrics: {type: parquet,       filepath: "07_eval/render/{seq}.parquet"}
+  report:        {type: json,           filepath: "08_reporting/summary.json"}  # the report's tables as numbers, what ran
+  report_html:   {type: text,           filepath: "08_reporting/report.html"}   # the report (docs/report.md): open in a browser
+  report_md:     {type: text,           filepath: "08_reporting/report.md"}     # the same as Markdown
+  report_files:  {type: image_folder,   filepath: "08_reporting/report_files"}  # their pictures, 3D scenes and three.js licence
 
 params:
   ingest:
@@ -161,11 +167,47 @@ params:
     refine_iterations: 5     # motion-only Gauss-Newton iterations per non-keyframe
     device: cpu              # cpu | cuda
     threads: 0               # torch threads of the solver (0: the worker's share of the cores; docs/tracking.md)
-  mapping:
-    init_opacity: 0.5        # opacity of a newly inserted Gaussian
-    knn_k: 10                # static neighbours used to fill occluded pixels
-    t_max: 0.1               # T_max of the uncertainty prior loss
-    lambda_d: 0.5            # weight of the depth term in L_3DGS
+  mapping:                   # incremental 3D Gaussian map (ggd_flow.mapping.config.MappingConfig, docs/mapping.md)
+    masks: ${tracking.masks} # dynamic mask M: gmm (masks stage) | gt (ground truth) | none
+    depth: tracked           # D_est: tracked (the keyframe depth of track, upsampled) | prior (tracking.depth_prior's depth)
+    uncertainty: true        # learn U (MLP on the patch features, GMM prior); false: U = 1 (ablation)
+    adaptive_ssim: true      # SSIM windows count static pixels only; false: plain SSIM (ablation)
+    knn_fill: true           # fill pixels under the dynamic mask from k static neighbours (static KD-tree); false: ablation
+    init_opacity: 0.5        # opacity of a newly inserted Gaussian (the paper's)
+    sample_stride: 4         # one Gaussian per stride x stride block of newly observed pixels (stratified random)
+    scale_factor: 0.5        # initial sigma = scale_factor * sample_stride * depth / focal (half the sample spacing)
+    new_alpha: 0.5           # a pixel is newly observed where the map's rendered alpha is below this
+    knn_k: 10                # static neighbours each fill Gaussian draws its depth and colour from (the paper's)
+    fill_scale: 1.5          # fill Gaussians are this much larger than inserted ones
+    fill_opacity: 0.8        # and this opaque
+    t_max: 0.1               # T_max of the uncertainty prior L_prior = sum M |1/U - T_max| (the paper's)
+    lambda_d: 0.5            # weight of the depth term in L_3DGS (the paper's)
+    lambda_photometric: 1.0  # lambda_1 of the mapping loss (L_3DGS)
+    lambda_isotropic: 10.0   # lambda_2 of the mapping loss (L_iso; WildGS-SLAM's 10)
+    lambda_ssim: 0.2         # lambda_3 of the mapping loss (L_ssim_dy; 3DGS's D-SSIM share)
+    uncertainty_lambda_photometric: 1.0  # lambda_1 of L_uncer (L_3DGS, renders detached)
+    uncertainty_lambda_prior: 1.0        # lambda_2 of L_uncer (L_prior)
+    uncertainty_lambda_log: 0.1          # lambda_3 of L_uncer (log U): U = 1 at a residual of 0.05
+    uncertainty_hidden: 32   # hidden width of the uncertainty MLP
+    uncertainty_floor: 0.1   # U = floor + softplus(.), so 1/U^2 <= 100
+    iterations_per_keyframe: 10  # optimisation steps after each keyframe (docs/mapping.md: PSNR per second)
+    window: 8                # keyframes those steps draw their views from
+    final_iterations: 100    # final refinement steps over all keyframes
+    prune_opacity: 0.05      # Gaussians below this opacity are removed after each keyframe
+    lr_means: 0.001          # Adam learning rates: means (x the median keyframe depth),
+    lr_colors: 0.01          #   colours,
+    lr_opacities: 0.05       #   opacity logits,
+    lr_scales: 0.01          #   log scales,
+    lr_quats: 0.002          #   quaternions,
+    lr_exposure: 0.01        #   per-keyframe exposure (a, b): exp(a) I + b,
+    lr_uncertainty: 0.001    #   the uncertainty MLP
+    seed: 0                  # seed of sampling, view order and the MLP's initial weights
+    device: cpu              # cpu | cuda (gsplat's rasteriser on CUDA when installed)
+    threads: 0               # torch threads (0: one, the fastest for the CPU rasteriser)
   evaluate:
     align: sim3              # Umeyama alignment before ATE: sim3 (monocular: the scale is arbitrary) | se3 | none
     max_time_difference: 0.01  # seconds; evo's default for matching estimate and ground-truth timestamps
+  report:                    # the run report, 08_reporting/report.html and report.md (docs/report.md)
+    strip_frames: 6          # frames shown per sequence in the mask, render and uncertainty strips (evenly spaced)
+    viewer_points: 50000     # most Gaussian centres per sequence in the 3D view (a seeded random subset)
+    ablation_dir: 07_eval/ablations  # folder under the data directory whose *.parquet ablation tables the report shows

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import shlex
 import sys
 from pathlib import Path
@@ -100,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     _common(masks_report, suppress=True)
     masks_report.add_argument("--seq", action="append", metavar="NAME")
 
+    report = commands.add_parser("report", help="bring the run report up to date (08_reporting/report.html) and print its main tables")
+    _common(report, suppress=True)
+    report.add_argument("--lock-wait", type=float, default=None, metavar="SECONDS", help="wait this long for another run's lock")
+
     ate = commands.add_parser("ate", help="absolute trajectory error of a TUM trajectory against ground truth (like evo_ape), JSON in metres")
     ate.add_argument("reference", metavar="GT.txt", help="ground-truth TUM trajectory (timestamp tx ty tz qx qy qz qw)")
     ate.add_argument("estimate", metavar="EST.txt", help="estimated TUM trajectory")
@@ -146,14 +151,14 @@ def cmd_run(args) -> int:
 
             run_sequential(pipeline, plan)
     print(f"done: {len(plan)} step(s)")
-    _print_next_steps(pipeline, plan)
+    print(pasteable(_next_steps(pipeline, plan), args))
     return 0
 
 
-def _print_next_steps(pipeline, plan) -> None:
+def _next_steps(pipeline, plan) -> str:
     """Where the outputs of this run are and what to look at next."""
     catalog = pipeline.catalog
-    print(f"outputs are under {catalog.data_dir}:")
+    lines = [f"outputs are under {catalog.data_dir}:"]
     ran: dict[str, list] = {}
     for step in plan:
         ran.setdefault(step.key[0], []).append(step.key[1])
@@ -161,32 +166,37 @@ def _print_next_steps(pipeline, plan) -> None:
     for name, seqs in ran.items():
         for output in pipeline.stages[name].outputs:
             pattern = str(catalog.datasets[output]["filepath"])
-            print(f"  {name:<10} {output:<13} {pattern}")
+            lines.append(f"  {name:<10} {output:<13} {pattern}")
             example = (output, seqs[0])
-    print("next: ggd-flow status  (what is fresh, stale or missing)")
+    lines.append("next: ggd-flow status  (what is fresh, stale or missing)")
     if example:
         output, seq = example
-        print(f"      ggd-flow show {output}" + (f" --seq {seq}" if seq else "") + "  (shape, dtype, statistics or a table's head)")
+        lines.append(f"      ggd-flow show {output}" + (f" --seq {seq}" if seq else "") + "  (shape, dtype, statistics or a table's head)")
     if "evaluate" in ran:
         folders = sorted({str(catalog.datasets[o]["filepath"]).split("/")[0] + "/" for o in pipeline.stages["evaluate"].outputs})
-        print(f"      evaluation tables: {', '.join(str(catalog.data_dir / f) + '/' for f in folders)}")
+        lines.append(f"      evaluation tables: {', '.join(str(catalog.data_dir / f) + '/' for f in folders)}")
+    return "\n".join(lines)
 
 
-def _resume_command(args, key) -> str:
-    """The ``ggd-flow run`` invocation that resumes this run at step ``key``: the user's catalogs, data dir and params kept."""
-    words = ["ggd-flow"]
-    if args.base_catalog:
-        words += ["--base-catalog", args.base_catalog]
+CATALOG_COMMANDS = ("run", "status", "show", "list", "params", "clean", "masks-report")
+"""Commands that read the catalog: a hint naming one must carry the user's catalogs, data directory and parameters."""
+_HINT = re.compile(r"\bggd-flow (?=(?:" + "|".join(map(re.escape, CATALOG_COMMANDS)) + r")\b)")
+
+
+def pasteable(text: str, args) -> str:
+    """``text`` with every ``ggd-flow <command>`` it suggests completed with this invocation's ``--base-catalog``,
+    ``--catalog``, ``--data-dir`` and ``--params`` (shell-quoted), so that pasting it acts on the same data."""
+    words = ["--base-catalog", args.base_catalog] if args.base_catalog else []
     for extra in args.catalog or []:
         words += ["--catalog", extra]
     if args.data_dir:
         words += ["--data-dir", args.data_dir]
     for override in args.params or []:
         words += ["--params", override]
-    words += ["run", "--stage", key[0]]
-    if key[1] is not None:
-        words += ["--seq", key[1]]
-    return " ".join(shlex.quote(word) for word in words)
+    if not words:
+        return text
+    prefix = "ggd-flow " + " ".join(shlex.quote(word) for word in words) + " "
+    return _HINT.sub(lambda _: prefix, text)
 
 
 def cmd_params(args) -> int:
@@ -244,7 +254,7 @@ def cmd_clean(args) -> int:
     elif args.dry_run:
         print(f"dry run: {removed} path(s) would be removed; nothing was removed")
     else:
-        print(f"removed {removed} path(s); 'ggd-flow run' rebuilds them")
+        print(pasteable(f"removed {removed} path(s); rebuild them with: ggd-flow run", args))
     return 0
 
 
@@ -257,20 +267,21 @@ def cmd_status(args) -> int:
     rows = []
     for name, stage in pipeline.stages.items():
         for key in pipeline.steps_of(name, seqs):
+            on_demand = f" (runs on demand: ggd-flow run --stage {name})" if stage.on_demand else ""
             try:
                 state = pipeline.state(key)
             except GGDError as exc:  # one unplannable step (e.g. a bad split) must not hide the rest
-                rows.append((name, key[1] or "*", "error", str(exc)))
+                if stage.on_demand:  # nobody asked for it: a step that needs it shows the error itself
+                    rows.append((name, key[1] or "*", "on demand", f"not run unless asked for; as configured it would fail: {exc}"))
+                else:
+                    rows.append((name, key[1] or "*", "error", str(exc)))
                 continue
-            why = "; ".join(state.reasons)
-            if stage.on_demand:
-                why += f" (runs on demand: ggd-flow run --stage {name})"
-            rows.append((name, key[1] or "*", state.status, why))
+            rows.append((name, key[1] or "*", state.status, "; ".join(state.reasons) + on_demand))
     pipeline.file_hashes.flush()
     widths = [max(len(r[i]) for r in rows + [("stage", "sequence", "state", "")]) for i in range(3)]
     print(f"{'stage':<{widths[0]}}  {'sequence':<{widths[1]}}  {'state':<{widths[2]}}  why")
     for row in rows:
-        print(f"{row[0]:<{widths[0]}}  {row[1]:<{widths[1]}}  {row[2]:<{widths[2]}}  {row[3]}")
+        print(pasteable(f"{row[0]:<{widths[0]}}  {row[1]:<{widths[1]}}  {row[2]:<{widths[2]}}  {row[3]}", args))
     return 0
 
 
@@ -293,8 +304,15 @@ def cmd_list(args) -> int:
     return 0
 
 
+SHOWN_WITH_FRAME = {"masks": ("mask", "over"), "renders": ("rgb", "beside")}
+"""Groups whose ``--png`` (without an array named) shows one of their arrays with the sequence's frame:
+the motion mask over it, the map's render beside it."""
+
+
 def cmd_show(args) -> int:
-    from ggd_flow.engine.inspect import describe_dataset, write_frame_png
+    from ggd_flow.engine.inspect import describe_dataset, frame_picture, write_png
+    from ggd_flow.engine.runner import Pipeline
+    from ggd_flow.engine.stage import run_command
 
     catalog = _catalog(args)
     name, _, array = args.dataset.partition("/")
@@ -303,16 +321,47 @@ def cmd_show(args) -> int:
     entry = catalog.datasets[name]
     if "{seq}" in str(entry["filepath"]) and not args.seq:
         raise GGDError(f"dataset '{name}' is per sequence: add --seq NAME (sequences: {', '.join(catalog.sequences)})")
+    if args.png and args.frame is None:
+        raise GGDError("--png needs --frame INDEX")
     dataset = catalog.dataset(name, args.seq)
     if not dataset.exists():
-        raise GGDError(f"{dataset.filepath} does not exist yet; run: ggd-flow run --stage <its stage>" + (f" --seq {args.seq}" if args.seq else ""))
+        producer = Pipeline(catalog).producers.get(name)
+        build = f"; build it with: {run_command(producer, args.seq)}" if producer else ""
+        raise GGDError(f"{dataset.filepath} does not exist yet{build}")
     print(describe_dataset(dataset, array or None, args.head))
     if args.png:
-        if args.frame is None:
-            raise GGDError("--png needs --frame INDEX")
-        written = write_frame_png(dataset, array or None, args.frame, Path(args.png))
-        print(f"wrote {written}")
+        if not array and name in SHOWN_WITH_FRAME:
+            image, meaning = _with_frame(catalog, dataset, name, args.seq, args.frame)
+        else:
+            image, meaning = frame_picture(dataset, array or None, args.frame)
+        print(f"wrote {write_png(image, Path(args.png))}: {meaning}")
     return 0
+
+
+def _with_frame(catalog, dataset, name: str, seq: str, frame: int):
+    """Frame ``frame`` of the sequence with the array of group ``name`` that :data:`SHOWN_WITH_FRAME` names; and what it shows."""
+    import numpy as np
+
+    from ggd_flow.engine.inspect import frame_to_image, overlay_mask, side_by_side
+
+    part, placement = SHOWN_WITH_FRAME[name]
+    group = dataset.load()
+    if part not in group:
+        raise GGDError(f"{dataset.filepath} has no array '{part}' (it holds {sorted(group.keys())}); name one: {name}/ARRAY")
+    frames = catalog.dataset("frames", seq)
+    if not frames.exists():
+        raise GGDError(f"{frames.filepath} does not exist, so {name} cannot be shown over its frame; show one array: {name}/{part}")
+    shown, rgb = group[part], frames.load()
+    if not 0 <= frame < min(shown.shape[0], rgb.shape[0]):
+        raise GGDError(f"--frame {frame} is out of range: {dataset.filepath}/{part} has {shown.shape[0]} frames, {frames.filepath} {rgb.shape[0]}")
+    picture, rgb = np.asarray(shown[frame]), np.asarray(rgb[frame])
+    if picture.shape[:2] != rgb.shape[:2]:
+        raise GGDError(f"{dataset.filepath}/{part} is {picture.shape[1]}x{picture.shape[0]} but the frames are "
+                       f"{rgb.shape[1]}x{rgb.shape[0]}; re-run the stage that wrote it")
+    if placement == "over":
+        return overlay_mask(rgb, picture.astype(bool)), f"frame {frame} of {frames.filepath} with {name}/{part} (True) tinted red"
+    image, meaning = frame_to_image(picture, str(shown.attrs.get("units", "")))
+    return side_by_side(rgb, image), f"frame {frame}: left {frames.filepath}, right {dataset.filepath}/{part} ({meaning})"
 
 
 def cmd_toy(args) -> int:
@@ -353,8 +402,24 @@ def cmd_masks_report(args) -> int:
         if dataset.exists():
             tables[seq] = dataset.load()
     if not tables:
-        raise GGDError("no mask metrics yet; run: ggd-flow run --stage mask_eval")
+        raise GGDError("no mask metrics yet; build them with: ggd-flow run --stage mask_eval")
     print(summarise_mask_metrics(tables).to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from ggd_flow.engine.lock import data_dir_lock
+    from ggd_flow.engine.parallel import run_sequential
+    from ggd_flow.engine.runner import Pipeline
+
+    catalog = _catalog(args)
+    with data_dir_lock(catalog.data_dir, args.lock_wait):
+        pipeline = Pipeline(catalog)
+        plan, _ = pipeline.plan(stage="report")
+        run_sequential(pipeline, plan)  # the stage prints the tables when it runs
+    if not plan:  # up to date: the tables and the path, as the stage printed them
+        print(catalog.dataset("report", None).load()["terminal"])
+        print(f"report: {catalog.dataset('report_html', None).filepath}")
     return 0
 
 
@@ -376,7 +441,7 @@ def cmd_ate(args) -> int:
 
 
 COMMANDS = {"run": cmd_run, "status": cmd_status, "list": cmd_list, "params": cmd_params, "clean": cmd_clean, "show": cmd_show, "toy": cmd_toy, "masks-report": cmd_masks_report,
-            "ate": cmd_ate, "composite": cmd_composite}
+            "ate": cmd_ate, "composite": cmd_composite, "report": cmd_report}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -387,11 +452,8 @@ def main(argv: list[str] | None = None) -> int:
     except GGDError as exc:
         from ggd_flow.engine.runner import StepFailed
 
-        if isinstance(exc, StepFailed):
-            print(f"error: {exc.with_resume(_resume_command(args, exc.key))}", file=sys.stderr)
-            return 1
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        print(f"error: {pasteable(str(exc), args)}", file=sys.stderr)
+        return 1 if isinstance(exc, StepFailed) else 2
     except KeyboardInterrupt:
         print("interrupted; completed steps are kept, the next run redoes the rest", file=sys.stderr)
         return 130

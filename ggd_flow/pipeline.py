@@ -1,8 +1,8 @@
 """The domain side of the engine's hooks (see :mod:`ggd_flow.engine.hooks`): what GGD-SLAM's
 pipeline module (``stages``) hands the engine besides its stages.
 
-* :data:`DATASET_TYPES`: the domain artifact formats, TUM trajectories, torch checkpoints and PLY
-  point clouds (the engine itself knows zarr, parquet, JSON and image folders).
+* :data:`DATASET_TYPES`: the domain artifact formats, TUM trajectories, torch checkpoints, PLY
+  point clouds and text files (the engine itself knows zarr, parquet, JSON and image folders).
 * :func:`check_sequence`: a ``sequences:`` entry is checked by :mod:`ggd_flow.io.spec`, the one
   place that knows the source kinds and their keys.
 * :func:`set_threads`: the engine's thread share reaches torch.
@@ -15,8 +15,6 @@ from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from ggd_flow.engine.datasets import Dataset
 
@@ -66,34 +64,53 @@ class TorchDataset(Dataset):
 
 
 class PlyDataset(Dataset):
-    """A binary little-endian PLY point/Gaussian cloud: ``dict[str, array [N]]`` of float32 properties."""
+    """A 3D Gaussian Splatting PLY in the standard layout, read and written by :mod:`ggd_flow.mapping.ply`.
+
+    ``load()`` gives the decoded arrays ``{means [N, 3], colors_rgb [N, 3], opacities [N], scales [N, 3],
+    quats [N, 4]}``; ``save`` takes the same keys (numpy arrays or tensors).
+    """
 
     type_name = "ply"
 
     def load(self):
-        with open(self.filepath, "rb") as handle:
-            names, count = [], 0
-            while (line := handle.readline().decode("ascii").strip()) != "end_header":
-                parts = line.split()
-                if parts[:2] == ["element", "vertex"]:
-                    count = int(parts[2])
-                elif parts[:1] == ["property"]:
-                    names.append(parts[2])
-            data = np.frombuffer(handle.read(), dtype=np.float32).reshape(count, len(names))
-        return {name: data[:, i].copy() for i, name in enumerate(names)}
+        from ggd_flow.mapping.ply import read_gaussian_ply
+
+        return read_gaussian_ply(self.filepath)
 
     def save(self, data: dict) -> None:
-        names = list(data)
-        columns = np.stack([np.asarray(data[n], np.float32) for n in names], axis=1)
-        header = ["ply", "format binary_little_endian 1.0", f"element vertex {columns.shape[0]}"]
-        header += [f"property float {n}" for n in names] + ["end_header", ""]
+        from ggd_flow.mapping.ply import write_gaussian_ply
+
+        arrays = {name: value.detach().cpu().numpy() if hasattr(value, "detach") else value for name, value in data.items()}
         self.filepath.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.filepath, "wb") as handle:
-            handle.write("\n".join(header).encode("ascii"))
-            handle.write(np.ascontiguousarray(columns).tobytes())
+        write_gaussian_ply(self.filepath, **arrays)
+
+    def describe(self) -> dict:
+        out = super().describe()
+        if self.exists():
+            out["gaussians"] = len(self.load()["means"])
+        return out
 
 
-DATASET_TYPES: dict[str, type[Dataset]] = {cls.type_name: cls for cls in (TumTrajectoryDataset, TorchDataset, PlyDataset)}
+class TextDataset(Dataset):
+    """A UTF-8 text file (the report's HTML and Markdown): ``load()`` gives the text, ``save`` takes it."""
+
+    type_name = "text"
+
+    def load(self) -> str:
+        return self.filepath.read_text(encoding="utf-8")
+
+    def save(self, data: str) -> None:
+        self.filepath.parent.mkdir(parents=True, exist_ok=True)
+        self.filepath.write_text(data, encoding="utf-8")
+
+    def describe(self) -> dict:
+        out = super().describe()
+        if self.exists():
+            out["characters"] = len(self.load())
+        return out
+
+
+DATASET_TYPES: dict[str, type[Dataset]] = {cls.type_name: cls for cls in (TumTrajectoryDataset, TorchDataset, PlyDataset, TextDataset)}
 
 
 def check_sequence(name: str, entry: dict, folder: Path) -> dict:

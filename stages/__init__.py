@@ -2,7 +2,8 @@
 
 This package is the pipeline module the catalog names (``pipeline: stages``, the default). Besides
 ``load_stages`` it hands the engine its domain hooks (see ggd_flow.engine.hooks), defined in
-``ggd_flow.pipeline``: the domain dataset types, the check of a sequence entry and the thread setting.
+``ggd_flow.pipeline``: the domain dataset types, the check of a sequence entry and the thread setting; and the
+declared type and range of every parameter, from ``ggd_flow.param_schema``.
 
 Stage modules import only light modules at import time, so listing them is fast.
 """
@@ -11,9 +12,10 @@ from __future__ import annotations
 
 import importlib
 
+from ggd_flow.param_schema import check_parameters
 from ggd_flow.pipeline import DATASET_TYPES, check_sequence, set_threads
 
-__all__ = ["DATASET_TYPES", "STAGE_MODULES", "check_sequence", "load_stages", "set_threads"]
+__all__ = ["DATASET_TYPES", "STAGE_MODULES", "check_parameters", "check_sequence", "load_stages", "set_threads"]
 
 STAGE_MODULES = ("ingest", "features", "flow", "gmm_train", "masks", "mask_eval", "track", "map", "evaluate", "report")
 

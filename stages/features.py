@@ -39,6 +39,8 @@ def run(ctx: StepContext) -> dict:
         backbone = compile_backbone(backbone, batch_size)
     grid = patch_grid_shape((height, width), config.patch_size)
     attrs = {
+        "meaning": "one feature vector per patch of the grid (row, col) of each frame",
+        "reduce_in": "float32",  # float16 sums (dask's, xarray's) overflow
         "backbone": backbone.name,
         "weights_sha256": backbone.weights_sha256,
         "weights_file": backbone.weights_path.name,
@@ -52,7 +54,8 @@ def run(ctx: StepContext) -> dict:
         "compiled": config.compile,
         "batch_size": batch_size,
     }
-    out = create_zarr_array(ctx.output_path("features"), None, (count, *grid, backbone.feature_dim), "float16", attrs)
+    out = create_zarr_array(ctx.output_path("features"), None, (count, *grid, backbone.feature_dim), "float16", attrs,
+                            dimension_names=("frame", "patch_row", "patch_col", "channel"))
     starts = range(0, count, batch_size)
     for start in ctx.progress(starts, total=len(starts), desc=f"batches of {batch_size} frames"):
         ctx.current_frame = start  # a failure is reported at the batch's first frame, not its batch index

@@ -27,9 +27,17 @@ def run(ctx: StepContext) -> dict:
     count, height, width = frames.shape[:3]
     grid = patch_grid_shape((height, width), config.patch_size)
     path = ctx.output_path("flow")
-    flow_out = create_zarr_array(path, "flow", (count, height, width, 2), "float16")
-    residual_out = create_zarr_array(path, "residual", (count, height, width, 2), "float16")
-    cue_out = create_zarr_array(path, "cue", (count, *grid, 2), "float32")
+    pixels = ("frame", "y", "x", "component")
+    # float16 sums (dask's, xarray's) overflow: the arrays say to reduce them in float32.
+    flow_out = create_zarr_array(path, "flow", (count, height, width, 2), "float16", {
+        "units": "pixels", "meaning": "(dx, dy) that takes each pixel of frame t-1 to frame t", "reduce_in": "float32"},
+        dimension_names=pixels)
+    residual_out = create_zarr_array(path, "residual", (count, height, width, 2), "float16", {
+        "units": "pixels", "meaning": "(dx, dy) of the flow that the camera's motion does not explain", "reduce_in": "float32"},
+        dimension_names=pixels)
+    cue_out = create_zarr_array(path, "cue", (count, *grid, 2), "float32", {
+        "units": "percent of the image diagonal", "meaning": "the residual (dx, dy) averaged over each feature patch"},
+        dimension_names=("frame", "patch_row", "patch_col", "component"))
     valid = np.zeros(count, bool)
     inlier_fractions = []
     stream = (frames[index] for index in range(count))
@@ -40,7 +48,8 @@ def run(ctx: StepContext) -> dict:
         valid[index] = motion.valid
         if motion.valid:
             inlier_fractions.append(motion.inlier_fraction)
-    create_zarr_array(path, "valid", (count,), "bool")[:] = valid
+    create_zarr_array(path, "valid", (count,), "bool", {"meaning": "True = the frame has a previous frame (False for frame 0)"},
+                      dimension_names=("frame",))[:] = valid
     zarr.open_group(str(path), mode="a", zarr_format=3).attrs.update(
         {
             "method": "opencv-dis",

@@ -4,7 +4,9 @@ Writes ``frames`` (``[N, H, W, 3]`` uint8 zarr), ``frames_index`` (index, timest
 and, when the source has them, ``gt_poses`` (camera-to-world at the frame timestamps), ``gt_depth``
 (``[N, H, W]`` float32 metres) and ``gt_masks`` (``[N, H, W]`` bool). Frames are decoded and
 written one at a time by :func:`ggd_flow.io.ingest.ingest_sequence`; the readers live in
-``ggd_flow.io``; see docs/ingest.md.
+``ggd_flow.io``; see docs/ingest.md. Before a plan runs, :func:`check_inputs` makes sure the source
+is there; after the step, the terminal hears which frames were skipped, what looks wrong in the frame
+list and what was assumed for ``camera: auto``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ from ggd_flow.engine.stage import Stage, StepContext
 
 if TYPE_CHECKING:
     from ggd_flow.io.spec import SequenceSpec
+
+
+SKIPPED_SHOWN = 10
+"""Skipped frames named on the terminal (the manifest lists every one)."""
 
 
 def _sequence_spec(ctx: StepContext) -> "SequenceSpec":
@@ -47,13 +53,39 @@ def generator_version(ctx: StepContext) -> str | None:
     return GENERATOR_VERSION
 
 
+def check_inputs(ctx: StepContext) -> list[str]:
+    """What would stop the step, seen before the plan runs: a source path or camera file that does not
+    exist, a generated toy's bad options. Each message names the catalog file of the sequence."""
+    from ggd_flow.errors import CatalogError
+    from ggd_flow.io.camera import camera_file_problem, is_camera_name
+    from ggd_flow.toy import ToyConfig
+
+    spec = _sequence_spec(ctx)
+    problems = []
+    if _generated(spec):
+        try:
+            ToyConfig.from_options(spec.toy_options, where=f"catalog sequence '{ctx.seq}'")
+        except CatalogError as exc:
+            problems.append(str(exc))
+    elif not (spec.path.is_file() if spec.source == "video" else spec.path.is_dir()):
+        kind = "video file" if spec.source == "video" else "folder"
+        problems.append(f"path {spec.path} is not an existing {kind}; fix 'path:' of sequence '{ctx.seq}'")
+    if spec.camera is not None and not is_camera_name(spec.camera):
+        problems.append(camera_file_problem(spec.camera, ctx.seq))
+    return [f"{ctx.sequence_file}: {problem}" for problem in problems if problem]
+
+
 def run(ctx: StepContext) -> dict:
     from dataclasses import replace
 
+    import zarr
+
+    from ggd_flow.io.camera import AUTO_CAMERA, auto_camera_note
     from ggd_flow.io.ingest import IngestPaths, ingest_sequence
     from ggd_flow.io.sources import open_source
     from ggd_flow.io.spec import IngestConfig
     from ggd_flow.io.toy_writer import ensure_toy_sequence
+    from ggd_flow.io.tum import frame_list_warnings
     from ggd_flow.toy import ToyConfig
 
     spec = _sequence_spec(ctx)
@@ -62,7 +94,18 @@ def run(ctx: StepContext) -> dict:
         toy = ToyConfig.from_options(spec.toy_options, where=f"catalog sequence '{ctx.seq}'")
         spec = replace(spec, path=ensure_toy_sequence(ctx.catalog.data_dir / "01_raw" / ctx.seq, toy))
     paths = IngestPaths(**{name: ctx.output_path(name) for name in STAGE.outputs})
-    return ingest_sequence(open_source(spec, config.assoc_max_dt), config, paths, progress=ctx.progress)
+    source = open_source(spec, config.assoc_max_dt)
+    for message in frame_list_warnings(source.path, [frame.source_file for frame in source.frames], source.timestamps()):
+        ctx.warn(message)
+    counts = ingest_sequence(source, config, paths, progress=ctx.progress)
+    skipped = counts["skipped"]
+    for frame in skipped[:SKIPPED_SHOWN]:
+        ctx.warn(f"skipped source frame {frame['position']} (ingest.skip_bad_frames): {frame['reason']}")
+    if len(skipped) > SKIPPED_SHOWN:
+        ctx.warn(f"and {len(skipped) - SKIPPED_SHOWN} more skipped frames; the manifest's counts.skipped lists them all")
+    if spec.camera == AUTO_CAMERA:
+        ctx.warn(auto_camera_note(*zarr.open(str(paths.frames), mode="r").attrs["original_size"]))
+    return counts
 
 
 STAGE = Stage(
@@ -72,6 +115,7 @@ STAGE = Stage(
     optional_outputs=("gt_poses", "gt_depth", "gt_masks"),
     params=("ingest",),
     source_files=source_files,
+    check_inputs=check_inputs,
     fingerprint_extra=generator_version,
     reads_sequence_config=True,
     run=run,

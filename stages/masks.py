@@ -1,7 +1,7 @@
 """Stage ``masks``: per-frame motion probability and binary mask from the GMM, causally.
 
 Each sequence streams in frame order through the model's FIFO queue, so frame t's mask depends
-on frames <= t only. Writes ``04_masks/{seq}.zarr``: ``prob`` ``[N, H, W]`` float16 (bilinear
+on frames <= t only. Writes ``04_masks/{seq}.zarr``: ``prob`` ``[N, H, W]`` float32 (bilinear
 upsampling of the patch logits, the model's pixel refiner if it has one (with its memory input:
 its own output of frame t-1 moved by the flow of frame t), sigmoid) and ``mask``
 ``[N, H, W]`` bool (Otsu per frame, empty when nothing moves, disk dilation of radius
@@ -57,11 +57,16 @@ def run(ctx: StepContext) -> dict:
                                           str(ctx.input_path("features")), str(ctx.input_path("frames")))
     count, height, width = frames.shape[:3]
     path = ctx.output_path("masks")
-    prob_out = create_zarr_array(path, "prob", (count, height, width), "float16")
-    mask_out = create_zarr_array(path, "mask", (count, height, width), "bool")
+    # float32, not float16: dask and xarray sum a float16 array in float16, whose sums overflow (a mean of nan or inf).
+    prob_out = create_zarr_array(path, "prob", (count, height, width), "float32",
+                                 {"meaning": "probability that the pixel moves independently of the camera", "range": [0.0, 1.0]},
+                                 dimension_names=("frame", "y", "x"))
+    mask_out = create_zarr_array(path, "mask", (count, height, width), "bool",
+                                 {"meaning": "True = independently moving (the probability thresholded and dilated)"},
+                                 dimension_names=("frame", "y", "x"))
     moving_frames = 0
     for index, prediction in enumerate(ctx.progress(predictions, total=count)):
-        prob_out[index] = prediction.prob.astype(np.float16)
+        prob_out[index] = prediction.prob.astype(np.float32)
         mask_out[index] = prediction.mask
         moving_frames += bool(prediction.mask.any())
     model_sha256 = hashlib.sha256(Path(source).read_bytes()).hexdigest()
@@ -72,7 +77,7 @@ def run(ctx: StepContext) -> dict:
 
 STAGE = Stage(
     name="masks",
-    version="1",
+    version="2",
     inputs=("frames", "features", "flow"),
     outputs=("masks",),
     params=("masks", "features.backbone"),

@@ -78,11 +78,14 @@ def run(ctx: StepContext) -> dict:
         "scale": "metric (metres, from the depth prior)" if result.metric_scale else "normalised (mean inverse depth 1 over the first keyframes)",
         "keyframe_frames": result.keyframe_frames.tolist(),
     }
+    grid = ("keyframe", "grid_row", "grid_col")
     create_zarr_array(depth_path, "inverse_depth", (len(result.keyframe_frames), rows, cols), "float32",
-                      {"units": "1 / depth in the trajectory's units"})[:] = result.keyframe_inverse_depth
+                      {"units": "1 / depth in the trajectory's units"}, dimension_names=grid)[:] = result.keyframe_inverse_depth
     create_zarr_array(depth_path, "confidence", (len(result.keyframe_frames), rows, cols), "float32",
-                      {"meaning": "sum of the final robust weights of the observations of each grid pixel (0: unobserved)"})[:] = result.keyframe_confidence
-    create_zarr_array(depth_path, "grid_pixels", (rows, cols, 2), "float32", {"meaning": "pixel (u, v) of each depth sample"})[:] = result.grid_pixels
+                      {"meaning": "sum of the final robust weights of the observations of each grid pixel (0: unobserved)"},
+                      dimension_names=grid)[:] = result.keyframe_confidence
+    create_zarr_array(depth_path, "grid_pixels", (rows, cols, 2), "float32", {"meaning": "pixel (u, v) of each depth sample"},
+                      dimension_names=("grid_row", "grid_col", "uv"))[:] = result.grid_pixels
     zarr.open_group(str(depth_path), mode="a", zarr_format=3).attrs.update(attrs)
     log_table = pd.DataFrame(result.log, columns=["phase", "keyframes", "window", "iteration", "cost", "accepted", "active_edges", "seconds"])
     ctx.save("tracking_log", log_table)

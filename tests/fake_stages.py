@@ -6,9 +6,9 @@
 Every run appends a line to ``<data_dir>/runs.log`` so tests can count executions.
 
 As a pipeline module it also gives the engine its hooks (see ggd_flow.engine.hooks): a sequence
-check (``frames`` must be a positive whole number), a ``numbers_text`` dataset type and a thread
-hook that records what it was given in :data:`THREADS_GIVEN`. It has no source kinds: the engine
-does not know any.
+check (``frames`` must be a positive whole number), a ``numbers_text`` dataset type, a thread
+hook that records what it was given in :data:`THREADS_GIVEN` and declared parameters
+(:data:`PARAMETERS`). It has no source kinds: the engine does not know any.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from ggd_flow.config import ParameterSchema, number, whole_number
 from ggd_flow.engine.datasets import Dataset, create_zarr_array
 from ggd_flow.engine.stage import InputRef, Stage, placeholder_stage
 from ggd_flow.errors import CatalogError, InputDataError
@@ -90,6 +91,11 @@ def check_sequence(name, entry, folder):
 
 def set_threads(count):
     THREADS_GIVEN.append(count)
+
+
+PARAMETERS = ParameterSchema({"make.value": whole_number(0), "make.sleep_s": number(0), "make.fail_at": whole_number(-1),
+                              "double.factor": number()})
+check_parameters = PARAMETERS.problems
 
 
 def load_stages():

@@ -67,14 +67,15 @@ def test_sigkill_at_any_moment_leaves_previous_or_nothing(fake_catalog):
 
 
 def test_lock_refuses_or_waits(fake_catalog):
-    first = start_cli(fake_catalog, "--params", "make.sleep_s=0.1", "run", "--stage", "make")
+    # The first run sleeps 2.4 s in all, longer than the refused run's start-up on a loaded machine.
+    first = start_cli(fake_catalog, "--params", "make.sleep_s=0.3", "run", "--stage", "make")
     lock = fake_catalog.parent / "data" / ".ggd-flow.lock"
     deadline = time.time() + 20
     while time.time() < deadline and not (lock.exists() and "pid" in lock.read_text()):
         time.sleep(0.05)
-    refused = cli(fake_catalog, "--params", "make.sleep_s=0.1", "run", "--lock-wait", "0", check=False)
+    refused = cli(fake_catalog, "--params", "make.sleep_s=0.3", "run", "--lock-wait", "0", check=False)
     assert refused.returncode == 2 and "in use by pid" in refused.stderr
-    waited = cli(fake_catalog, "--params", "make.sleep_s=0.1", "run", "--stage", "make")
+    waited = cli(fake_catalog, "--params", "make.sleep_s=0.3", "run", "--stage", "make")
     assert "waiting for the lock" in waited.stderr
     assert first.wait(30) == 0
     assert "everything is up to date" in waited.stdout

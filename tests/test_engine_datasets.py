@@ -67,5 +67,5 @@ def test_the_engine_knows_only_generic_types():
     ],
 )
 def test_frame_to_image(frame, shape):
-    image = frame_to_image(frame)
-    assert image.dtype == np.uint8 and image.shape == shape
+    image, meaning = frame_to_image(frame)
+    assert image.dtype == np.uint8 and image.shape == shape and meaning

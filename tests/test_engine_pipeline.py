@@ -230,3 +230,21 @@ def test_stale_reasons_group_changed_inputs_per_dataset():
     new = {"inputs": {"features@a": "2", "features@b": "2", "flow@a": "2", "frames@a": "1"}}
     assert _differences(old, new) == ["input 'features' changed (2 sequences)", "input 'flow' changed"]
     assert _differences(old, old) == ["fingerprint changed"]
+
+
+def test_declared_parameters_of_the_whole_plan_are_checked_before_anything_runs(fake_catalog, tmp_path):
+    extra = tmp_path / "seq.yaml"
+    extra.write_text("extend: true\nsequences:\n  gamma: {frames: 2, params: {make: {sleep_s: -1}}}\n")
+    pipeline = make_pipeline(fake_catalog, ["make.value=x", "double.factor=[2]"], extra=[extra])
+    with pytest.raises(CatalogError) as info:
+        pipeline.plan()
+    assert str(info.value).splitlines() == [
+        "bad parameter value(s); nothing was run:",
+        "  make.value is 'x'; allowed: a whole number >= 0 (set in --params)",
+        "  make.sleep_s is -1; allowed: a number >= 0 (set in sequence gamma)",
+        "  double.factor is [2]; allowed: a number (set in --params)",
+    ]
+    assert runs_log(pipeline) == []
+    # A step planned on its own is checked too (its context is where stage hooks first read parameters).
+    with pytest.raises(CatalogError, match="make.value is 'x'"):
+        pipeline.context(("make", "alpha"))

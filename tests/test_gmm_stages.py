@@ -87,7 +87,7 @@ def test_killed_refiner_phase_resumes_from_the_finished_gmm(trained, tmp_path, c
 def test_masks_artifact_matches_frames(trained):
     frames = zarr.open(str(trained / "02_frames" / "toy_walker_ci" / "frames.zarr"), mode="r")
     masks = zarr.open_group(str(trained / "04_masks" / "toy_walker_ci.zarr"), mode="r")
-    assert masks["prob"].shape == frames.shape[:3] and masks["prob"].dtype == np.float16
+    assert masks["prob"].shape == frames.shape[:3] and masks["prob"].dtype == np.float32
     assert masks["mask"].shape == frames.shape[:3] and masks["mask"].dtype == bool
     prob = masks["prob"][:].astype(np.float32)
     assert np.isfinite(prob).all() and prob.min() >= 0 and prob.max() <= 1
@@ -109,7 +109,7 @@ def test_unknown_keys_of_the_masks_and_gmm_blocks_are_named(tmp_path):
     for block, typo, meant in (("masks", "dilation", "masks.dilation_radius"), ("gmm", "stepz", "gmm.steps")):
         overlay = tmp_path / f"typo_{block}.yaml"
         overlay.write_text(f"extend: true\nparams:\n  {block}:\n    {typo}: 3\n")
-        with pytest.raises(CatalogError, match=rf"params\.{block}\.{typo} is not a parameter; did you mean {meant}\?"):
+        with pytest.raises(CatalogError, match=rf"params\.{block}\.{typo} is not a parameter; did you mean '{meant}'\?"):
             load_catalog([ROOT / "catalog.yaml", ROOT / "catalogs" / "ci.yaml", overlay], TRAIN, tmp_path / "data")
 
 

@@ -15,7 +15,7 @@ import zarr
 from ggd_flow.engine.catalog import load_catalog
 from ggd_flow.engine.parallel import run_sequential
 from ggd_flow.engine.runner import Pipeline, StepFailed
-from ggd_flow.errors import CatalogError
+from ggd_flow.errors import CatalogError, GGDError
 from ggd_flow.geometry import pose_from_tum, rotation_to_quat, scale_intrinsics
 from stages.ingest import STAGE
 
@@ -165,12 +165,15 @@ def test_bad_input_errors_name_the_file_and_what_to_do(tmp_path, breakage, words
 
 
 def test_unknown_camera_name_and_bad_keys_are_catalog_errors(tmp_path):
-    _break_and_expect(tmp_path, lambda raw: None, r"camera 'kinect9' is neither a known camera \(bonn, freiburg1, freiburg2, freiburg3\)", {"camera": "kinect9"})
+    write_tum_folder(tmp_path / "raw", frames=4)
+    # Not a known name, so a file next to the catalog, which does not exist: refused before anything runs.
+    with pytest.raises(GGDError, match=r"extra\.yaml: sequence 's': camera '.*/kinect9' is neither a known camera \(bonn, freiburg1"):
+        ingest(tmp_path, {"s": {"source": "tum", "path": str(tmp_path / "raw"), "camera": "kinect9"}})
     _break_and_expect(tmp_path, lambda raw: None, r"catalog sequence 's': key 'sequence' is not used by source 'tum'", {"sequence": "x"})
     _break_and_expect(tmp_path, lambda raw: None, r"resolution must be the long side in pixels", {"resolution": "big"})
 
 
-def test_skip_bad_frames_records_what_was_dropped(tmp_path):
+def test_skip_bad_frames_records_what_was_dropped(tmp_path, capsys):
     raw = tmp_path / "raw"
     times = write_tum_folder(raw, frames=6)
     _rgb(raw, 1).write_bytes(b"garbage")
@@ -188,6 +191,25 @@ def test_skip_bad_frames_records_what_was_dropped(tmp_path):
     assert pd.read_parquet(out / "gt_poses.parquet")["index"].tolist() == [0, 1, 2]
     stored = json.loads((pipeline.catalog.data_dir / "manifests/ingest/s.json").read_text())
     assert [s["position"] for s in stored["counts"]["skipped"]] == [1, 4, 5]
+    # The terminal says which frames were dropped, and why, not only the manifest.
+    told = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning: ingest[s]: skipped source frame")]
+    assert [line.split("skipped source frame ")[1].split(" ")[0] for line in told] == ["1", "4", "5"]
+    assert "cannot be decoded" in told[0] and str(_rgb(raw, 1)) in told[0] and len(stored["warnings"]) == 3
+
+
+def test_unlisted_images_and_timestamp_gaps_are_warned_about(tmp_path, capsys):
+    raw = tmp_path / "raw"
+    write_tum_folder(raw, frames=9, depth=False, masks=False, gt=False)
+    lines = (raw / "rgb.txt").read_text().splitlines()
+    (raw / "rgb.txt").write_text("\n".join(lines[:5] + lines[8:]) + "\n")  # frames 3, 4 and 5 left out of the list
+    pipeline, manifests = ingest(tmp_path, {"s": {"source": "tum", "path": str(raw)}})
+    err = capsys.readouterr().err
+    assert manifests[0]["counts"]["frames"] == 6
+    assert f"warning: ingest[s]: 3 file(s) in {raw / 'rgb'} are not listed in {raw / 'rgb.txt'} and were not ingested: " \
+           "100.100000.png, 100.133333.png, 100.166667.png" in err
+    assert "warning: ingest[s]: source frames 2 and 3 (100.066667.png, 100.200000.png) are 0.133 s apart, 4x the median " \
+           "frame interval of 0.0333 s" in err
+    assert manifests[0]["warnings"] == [line.removeprefix("warning: ingest[s]: ") for line in err.splitlines() if line.startswith("warning")]
 
 
 def test_failed_ingest_leaves_the_previous_one_untouched(tmp_path):
@@ -269,3 +291,33 @@ def test_toy_source_generates_its_raw_folder_once(tmp_path):
     pipeline, _ = ingest(tmp_path, {"toy": entry}, ["ingest.resolution=24"])
     assert zarr.open(str(frames_dir(pipeline, "toy") / "frames.zarr"), mode="r").shape == (2, 16, 24, 3)
     assert (raw / "toy.json").stat().st_mtime_ns == stamp_time
+
+
+def test_camera_auto_is_colmaps_default_and_says_so(tmp_path, capsys):
+    raw = tmp_path / "clip"
+    write_tum_folder(raw, frames=3, depth=False, masks=False, gt=False, camera=False)
+    images = {"source": "images", "path": str(raw / "rgb"), "fps": 30, "camera": "auto", "resolution": None}
+    pipeline, _ = ingest(tmp_path, {"phone": images})
+    frames = zarr.open(str(frames_dir(pipeline, "phone") / "frames.zarr"), mode="r")
+    height, width = SIZE
+    np.testing.assert_allclose(frames.attrs["intrinsics"], [[1.2 * width, 0, (width - 1) / 2], [0, 1.2 * width, (height - 1) / 2], [0, 0, 1]])
+    assert frames.attrs["camera"] == "auto" and frames.attrs["distortion"] == []
+    assert "warning: ingest[phone]: no calibration (camera: auto): assumed COLMAP's default pinhole for its 64x48 images, " \
+           "focal length 1.2 x 64 = 76.8 px, principal point at the image centre, no distortion" in capsys.readouterr().err
+
+
+def test_camera_names_and_files_follow_one_rule(tmp_path):
+    """A known name is that camera, even next to a file of that name; anything else is a file relative to the catalog."""
+    raw = tmp_path / "data" / "seq"
+    write_tum_folder(raw, frames=2, depth=False, masks=False, gt=False, camera=False)
+    (raw / "freiburg1").write_text("fx: 1\nfy: 1\ncx: 0\ncy: 0\n")  # ignored: freiburg1 is a name
+    (tmp_path / "cams").mkdir()
+    (tmp_path / "cams" / "small").write_text(CAMERA_YAML)  # no .yaml suffix: still a file, next to the catalog
+    pipeline = make_pipeline(tmp_path, {"named": {"source": "tum", "path": str(raw), "camera": "freiburg1"},
+                                        "filed": {"source": "tum", "path": str(raw), "camera": "cams/small"}})
+    assert pipeline.catalog.sequences["named"]["camera"] == "freiburg1"
+    assert pipeline.catalog.sequences["filed"]["camera"] == str(tmp_path / "cams" / "small")
+    with pytest.raises(StepFailed, match="camera 'freiburg1' is calibrated for 640x480"):
+        run_sequential(pipeline, pipeline.plan(stage="ingest", seqs=["named"])[0])
+    run_sequential(pipeline, pipeline.plan(stage="ingest", seqs=["filed"])[0])
+    assert zarr.open(str(frames_dir(pipeline, "filed") / "frames.zarr"), mode="r").attrs["camera"] == str(tmp_path / "cams" / "small")

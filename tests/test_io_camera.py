@@ -48,7 +48,7 @@ def test_camera_resolution_order(tmp_path):
     assert resolve_camera(None, tmp_path, "s", default="bonn") is KNOWN_CAMERAS["bonn"]
     assert resolve_camera(None, tmp_path, "s") is None
     (tmp_path / "other.yaml").write_text("fx: 1\nfy: 1\ncx: 0\ncy: 0\n")
-    assert resolve_camera("other.yaml", tmp_path, "s").fx == 1.0
+    assert resolve_camera(str(tmp_path / "other.yaml"), tmp_path / "elsewhere", "s").fx == 1.0
     with pytest.raises(CatalogError, match=r"sequence 's': camera 'freiburg9' is neither a known camera \(bonn, freiburg1, freiburg2, freiburg3\)"):
         resolve_camera("freiburg9", tmp_path, "s")
 

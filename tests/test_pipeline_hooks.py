@@ -63,8 +63,11 @@ def test_domain_dataset_types_round_trip(tmp_path):
     checkpoint.save({"w": torch.ones(2), "name": "x"})
     assert checkpoint.load()["name"] == "x"
     ply = domain.PlyDataset(tmp_path / "g.ply")
-    ply.save({"x": np.arange(4.0), "opacity": np.full(4, 0.5)})
-    assert np.allclose(ply.load()["opacity"], 0.5) and list(ply.load()) == ["x", "opacity"]
+    means = np.arange(12.0).reshape(4, 3)
+    ply.save({"means": torch.as_tensor(means), "colors_rgb": np.full((4, 3), 0.25), "opacities": np.full(4, 0.5),
+              "scales": np.full((4, 3), 0.01), "quats": np.tile([1.0, 0, 0, 0], (4, 1))})
+    loaded = ply.load()
+    assert np.allclose(loaded["means"], means) and np.allclose(loaded["opacities"], 0.5) and ply.describe()["gaussians"] == 4
     catalog = load_catalog([ROOT / "catalog.yaml"], data_dir=tmp_path)
     assert isinstance(catalog.dataset("trajectory", "s"), domain.TumTrajectoryDataset)
     assert isinstance(catalog.dataset("gmm_model", None), domain.TorchDataset)

@@ -23,12 +23,14 @@ from ggd_flow.errors import CatalogError, GGDError
 from ggd_flow.geometry import pose_from_tum
 from ggd_flow.io.toy_writer import write_toy_sequence
 from ggd_flow.toy import ToyConfig
+from stages import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
 SEQ = "tiny_toy"
 FRAMES, HW = 20, (96, 128)
 TOY = {"source": "toy", "seed": 1, "frames": FRAMES, "size": list(HW), "fps": 15, "speed": 1.5, "shake": 0.0, "movers": 1}
-GT_MASKS = ["tracking.masks=gt"]
+# The map stage runs before evaluate: here with few steps and no uncertainty MLP (no features stage).
+GT_MASKS = ["tracking.masks=gt", "mapping.uncertainty=false", "mapping.iterations_per_keyframe=2", "mapping.final_iterations=2"]
 KEYFRAME_COLUMNS = ["keyframe", "index", "timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw", "mean_residual_px"]
 LOG_COLUMNS = ["phase", "keyframes", "window", "iteration", "cost", "accepted", "active_edges", "seconds"]
 
@@ -54,7 +56,7 @@ def tracked(tmp_path_factory) -> Pipeline:
     data_dir = tmp_path_factory.mktemp("track_stage") / "data"
     pipeline = make_pipeline(data_dir, {SEQ: TOY}, GT_MASKS)
     steps = run(pipeline, stage="evaluate", seqs=[SEQ])
-    assert steps == [("ingest", SEQ), ("track", SEQ), ("evaluate", SEQ)]  # no features / flow / masks
+    assert steps == [("ingest", SEQ), ("track", SEQ), ("map", SEQ), ("evaluate", SEQ)]  # no features / flow / masks
     return pipeline
 
 
@@ -126,7 +128,7 @@ def test_evaluate_reports_a_finite_small_ate(tracked):
     table = load(tracked, "metrics")
     assert len(table) == 1
     row = table.iloc[0]
-    assert row["seq"] == SEQ and row["note"] == "" and row["pairs"] == FRAMES and row["frames"] == FRAMES
+    assert row["seq"] == SEQ and row["note"] == evaluate.LPIPS_NOTE and row["pairs"] == FRAMES and row["frames"] == FRAMES
     assert math.isfinite(row["ate_rmse_cm"]) and math.isfinite(row["scale"])
     assert row["ate_rmse_percent_of_path"] < 10.0
     assert math.isfinite(row["track_wall_s"]) and row["track_wall_s"] > 0
@@ -137,7 +139,7 @@ def test_second_run_is_a_noop_and_tracking_params_rerun_only_track(tracked):
     assert plan_keys(make_pipeline(data_dir, {SEQ: TOY}, GT_MASKS), stage="evaluate", seqs=[SEQ]) == []
     changed = make_pipeline(data_dir, {SEQ: TOY}, GT_MASKS + ["tracking.huber=2.0"])
     plan, _ = changed.plan(stage="evaluate", seqs=[SEQ])
-    assert [step.key for step in plan] == [("track", SEQ), ("evaluate", SEQ)]
+    assert [step.key for step in plan] == [("track", SEQ), ("map", SEQ), ("evaluate", SEQ)]
     assert "parameters changed: tracking.huber" in plan[0].reasons
 
 
@@ -154,7 +156,7 @@ def test_depth_prior_gives_metric_scale(tracked, tmp_path):
     data_dir = tmp_path / "data"
     shutil.copytree(tracked.catalog.data_dir, data_dir)
     pipeline = make_pipeline(data_dir, {SEQ: TOY}, GT_MASKS + ["tracking.depth_prior=gt"])
-    assert run(pipeline, stage="evaluate", seqs=[SEQ]) == [("track", SEQ), ("evaluate", SEQ)]
+    assert run(pipeline, stage="evaluate", seqs=[SEQ]) == [("track", SEQ), ("map", SEQ), ("evaluate", SEQ)]
     attrs = dict(zarr.open_group(str(pipeline.catalog.dataset("keyframe_depth", SEQ).filepath), mode="r").attrs)
     assert attrs["scale"].startswith("metric")
     row = pipeline.catalog.dataset("metrics", SEQ).load().iloc[0]

@@ -24,6 +24,7 @@ import yaml
 
 from ggd_flow.engine.datasets import Dataset
 from ggd_flow.engine.hooks import PipelineHooks, pipeline_hooks
+from ggd_flow.config import did_you_mean, parameter_leaves
 from ggd_flow.errors import CatalogError
 
 SECTIONS = ("sequences", "datasets", "params", "extend", "pipeline")
@@ -184,6 +185,8 @@ class Catalog:
     spec: CatalogSpec
     pipeline: str = "stages"
     """Module whose ``load_stages()`` gives the stages (``pipeline:`` in the catalog)."""
+    sequence_files: dict[str, Path] = field(default_factory=dict)
+    """The catalog file that declares each sequence (for messages about it)."""
 
     @property
     def hooks(self) -> PipelineHooks:
@@ -240,6 +243,7 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
     """
     files = [Path(f).resolve() for f in (files or [default_catalog_path()])]
     sequences: dict[str, dict] = {}
+    sequence_files: dict[str, Path] = {}
     datasets: dict[str, dict] = {}
     raw_params: dict = {}
     contents = [_read_yaml(path) for path in files]
@@ -256,6 +260,7 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
             sequences.update(checked)
         elif "sequences" in data:
             sequences = checked
+        sequence_files.update({name: path for name in checked})
         for name, entry in (data.get("datasets") or {}).items():
             datasets[str(name)] = _check_dataset(str(name), entry, path, hooks)
         params = data.get("params") or {}
@@ -267,7 +272,7 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
     parsed = [parse_override(text) for text in overrides or []]
     for key, _ in parsed:
         if lookup(raw_params, key, _MISSING) is _MISSING:
-            raise CatalogError(f"--params {key}: unknown parameter; see 'params:' in catalog.yaml for the known ones")
+            raise CatalogError(f"--params {key}: unknown parameter{_nearest_parameter(key, raw_params)}")
     with_overrides = copy.deepcopy(raw_params)
     for key, value in parsed:
         _set(with_overrides, key, value)
@@ -278,7 +283,8 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
         _check_known_parameters(entry.get("params", {}), raw_params, f"sequence '{name}'")
     root = (data_dir if data_dir is not None else files[0].parent / "data").resolve()
     spec = CatalogSpec([str(f) for f in files], list(overrides or []), str(root))
-    catalog = Catalog(sequences, datasets, resolve_references(with_overrides), root, spec, pipeline)
+    catalog = Catalog(sequences, datasets, resolve_references(with_overrides), root, spec, pipeline,
+                      {name: sequence_files[name] for name in sequences})
     catalog._raw_params = raw_params
     catalog._overrides = parsed
     for name in sequences:
@@ -288,26 +294,13 @@ def load_catalog(files: list[Path] | None = None, overrides: list[str] | None = 
 
 def _check_known_parameters(params: dict, known: dict, where: str) -> None:
     """An overlay may only set parameters the default catalog declares: a misspelled key is refused, as on --params."""
-    import difflib
-
-    if not params:
-        return
-    declared = [key for key, _ in _leaves(known)]
-    for key, _ in _leaves(params):
+    for key, _ in parameter_leaves(params) if params else []:
         if lookup(known, key, _MISSING) is _MISSING:
-            close = difflib.get_close_matches(key, declared, n=1)
-            hint = f"; did you mean {close[0]}?" if close else "; see 'params:' in catalog.yaml for the known ones"
-            raise CatalogError(f"{where}: params.{key} is not a parameter{hint}")
+            raise CatalogError(f"{where}: params.{key} is not a parameter{_nearest_parameter(key, known)}")
 
 
-def _leaves(tree: Any, prefix: str = "") -> list[tuple[str, Any]]:
-    """``{"a": {"b": 1}}`` -> [("a.b", 1)]; an empty mapping is a leaf of its own."""
-    if isinstance(tree, dict) and tree:
-        out = []
-        for key, value in tree.items():
-            out += _leaves(value, f"{prefix}{key}.")
-        return out
-    return [(prefix.rstrip("."), tree)]
+def _nearest_parameter(key: str, known: dict) -> str:
+    return did_you_mean(key, [k for k, _ in parameter_leaves(known)]) or "; see 'params:' in catalog.yaml for the known ones"
 
 
 def parameter_sources(catalog: Catalog, seq: str | None = None) -> list[tuple[str, Any, str]]:
@@ -328,11 +321,11 @@ def parameter_sources(catalog: Catalog, seq: str | None = None) -> list[tuple[st
     layers.append(("--params", overrides))
     sources: dict[str, str] = {}
     for name, tree in layers:
-        for dotted, _ in _leaves(tree):
+        for dotted, _ in parameter_leaves(tree):
             if not dotted:
                 continue
             for known in [k for k in sources if k.startswith(dotted + ".") or dotted.startswith(k + ".")]:
                 del sources[known]  # a replaced subtree, or a scalar a mapping replaced
             sources[dotted] = name
     effective = catalog.params_for(seq)
-    return [(dotted, value, sources.get(dotted, "?")) for dotted, value in _leaves(effective) if dotted]
+    return [(dotted, value, sources.get(dotted, "?")) for dotted, value in parameter_leaves(effective) if dotted]

@@ -15,6 +15,11 @@ domain comes from the module the catalog names (``pipeline:``, default ``stages`
 ``set_threads(count) -> None`` (optional)
     Called before a step runs when the engine gives that step ``count`` > 0 threads (one dask
     worker among several on a machine); the pipeline hands them to its libraries (torch).
+``check_parameters(params, subtrees) -> [(dotted key, message)]`` (optional)
+    The values under ``subtrees`` (a stage's declared parameters) of one sequence's resolved
+    ``params`` that break their declaration, each with a one-line message naming the key, the
+    value and what is allowed. The engine asks before any step of a plan runs. Without it every
+    value is taken as it is.
 """
 
 from __future__ import annotations
@@ -39,6 +44,11 @@ class PipelineHooks:
     """The generic types plus the module's own."""
     check_sequence: Callable[[str, dict, Path], dict] | None = None
     set_threads: Callable[[int], None] | None = None
+    check_parameters: Callable[[dict, tuple[str, ...]], list[tuple[str, str]]] | None = None
+
+    def parameter_problems(self, params: dict, subtrees: tuple[str, ...]) -> list[tuple[str, str]]:
+        """The pipeline's verdict on ``params`` (nothing to say when it has no check)."""
+        return [] if self.check_parameters is None else list(self.check_parameters(params, subtrees))
 
     def sequence_entry(self, name: str, entry: dict, folder: Path) -> dict:
         """``entry`` checked by the pipeline (unchanged when it has no check)."""
@@ -76,4 +86,5 @@ def pipeline_hooks(module_name: str) -> PipelineHooks:
         dataset_types={**DATASET_TYPES, **extra},
         check_sequence=getattr(module, "check_sequence", None),
         set_threads=getattr(module, "set_threads", None),
+        check_parameters=getattr(module, "check_parameters", None),
     )

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import time
 
 from ggd_flow.engine.runner import PlannedStep, Pipeline, StepFailed, execute_remote, step_label
@@ -22,6 +23,8 @@ def _report(index: int, total: int, step: PlannedStep, manifest: dict) -> None:
         f"peak {manifest['peak_rss_mb']:.0f} MiB" + (f" ({counts})" if counts else ""),
         flush=True,
     )
+    for warning in manifest.get("warnings", []):
+        print(f"warning: {step_label(step.key)}: {warning}", file=sys.stderr, flush=True)
 
 
 def run_sequential(pipeline: Pipeline, plan: list[PlannedStep]) -> list[dict]:
@@ -46,6 +49,9 @@ def run_dask(pipeline: Pipeline, plan: list[PlannedStep], workers: int | None = 
     """Run ``plan`` on a local cluster of ``workers`` processes, or on the cluster at ``scheduler``."""
     from dask.distributed import Client, LocalCluster
 
+    # The cluster's start-up and shutdown chatter only with -v; set after the import, which sets dask's own levels.
+    if not log.isEnabledFor(logging.DEBUG):
+        logging.getLogger("distributed").setLevel(logging.WARNING)
     pipeline.file_hashes.flush()  # workers read the same cache
     if scheduler:
         client = Client(scheduler, timeout=30)

@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from ggd_flow import __version__
-from ggd_flow.engine.catalog import Catalog, CatalogSpec, lookup
+from ggd_flow.engine.catalog import Catalog, CatalogSpec, lookup, parameter_sources
 from ggd_flow.engine.fingerprint import FileHashCache, stable_hash
-from ggd_flow.engine.stage import InputRef, Stage, StepContext, manifest_file
-from ggd_flow.errors import CatalogError, GGDError, MissingInputError, NotImplementedStageError
+from ggd_flow.engine.stage import InputRef, Stage, StepContext, manifest_file, run_command
+from ggd_flow.errors import CatalogError, GGDError, InputDataError, MissingInputError, NotImplementedStageError
 
 StepKey = tuple[str, "str | None"]
 """(stage name, sequence name or None for global stages)."""
@@ -41,9 +41,6 @@ def step_label(key: StepKey) -> str:
     return f"{key[0]}[{key[1]}]" if key[1] is not None else key[0]
 
 
-RESUME_PREFIX = "resume with: "
-
-
 class StepFailed(GGDError):
     """A step raised: the message names stage, sequence, frame and the command that resumes."""
 
@@ -52,16 +49,10 @@ class StepFailed(GGDError):
         where = f"stage '{stage}'" + (f" failed for sequence '{seq}'" if seq else " failed")
         if frame is not None:
             where += f" at frame {frame}"
-        resume = f"ggd-flow run --stage {stage}" + (f" --seq {seq}" if seq else "")
-        super().__init__(f"{where}: {cause}\n{detail}fix the cause, then {RESUME_PREFIX}{resume}")
+        super().__init__(f"{where}: {cause}\n{detail}fix the cause, then resume with: {run_command(*key)}")
         self.key = key
         self.frame = frame
         self.cause = cause
-
-    def with_resume(self, command: str) -> str:
-        """The message with its resume command replaced by ``command`` (the caller knows the exact invocation)."""
-        head, found, _ = str(self).rpartition(RESUME_PREFIX)
-        return f"{head}{found}{command}" if found else str(self)
 
     def __reduce__(self):
         # Travels back from dask workers: rebuild from the final message, not the live cause.
@@ -108,6 +99,7 @@ class Pipeline:
         self.manifest_root = catalog.data_dir / "manifests"
         self.file_hashes = FileHashCache(self.manifest_root / ".file-hashes.json")
         self._expected: dict[StepKey, tuple[str, dict]] = {}
+        self._parameters_checked: set[StepKey] = set()
 
     # -- the step graph ----------------------------------------------------------------------
     def applies(self, stage: Stage, seq: str | None) -> bool:
@@ -124,6 +116,9 @@ class Pipeline:
     def context(self, key: StepKey, temp_outputs: dict[str, Path] | None = None, threads: int = 0) -> StepContext:
         stage = self.stages[key[0]]
         seq = key[1]
+        if key not in self._parameters_checked:  # before any stage hook reads them
+            _refuse(CatalogError, "bad parameter value(s)", self.parameter_problems(key))
+            self._parameters_checked.add(key)
         full = self.catalog.params_for(seq)
         declared: dict = {}
         for dotted in stage.params:
@@ -142,6 +137,31 @@ class Pipeline:
             temp_outputs=temp_outputs or {},
             threads=threads,
         )
+
+    def parameter_problems(self, key: StepKey) -> list[str]:
+        """One line per parameter of step ``key`` whose value its declaration refuses (the pipeline's
+        ``check_parameters`` hook), with where the value was set."""
+        found = self.catalog.hooks.parameter_problems(self.catalog.params_for(key[1]), self.stages[key[0]].params)
+        if not found:
+            return []
+        sources = {dotted: source for dotted, _, source in parameter_sources(self.catalog, key[1])}
+        base = Path(self.catalog.spec.files[0]).name
+
+        def where(dotted: str) -> str:
+            if dotted in sources:
+                return f" (set in {sources[dotted]})"
+            # A section checked as a whole: name the values in it that an overlay set.
+            overlaid = [f"{k} in {source}" for k, source in sources.items() if k.startswith(dotted + ".") and source != base]
+            return f" (set: {', '.join(overlaid)})" if overlaid else ""
+
+        return [message + where(dotted) for dotted, message in found]
+
+    def input_problems(self, key: StepKey) -> list[str]:
+        """What the stage's ``check_inputs`` sees wrong with step ``key``'s inputs before it runs, one line each."""
+        stage = self.stages[key[0]]
+        if stage.check_inputs is None:
+            return []
+        return [f"{step_label(key)}: {problem}" for problem in stage.check_inputs(self.context(key))]
 
     def input_refs(self, key: StepKey) -> list[InputRef]:
         stage = self.stages[key[0]]
@@ -192,7 +212,7 @@ class Pipeline:
                     raise MissingInputError(
                         f"{step_label(key)} needs '{ref.name}' from stage '{up[0]}', which has not run"
                         + (f" for sequence '{up[1]}'" if up[1] else "")
-                        + f"; run: ggd-flow run --stage {up[0]}" + (f" --seq {up[1]}" if up[1] else "")
+                        + f"; run: {run_command(*up)}"
                     )
                 inputs[f"{ref.name}@{ref.seq}"] = manifest["fingerprint"]
             else:
@@ -259,6 +279,9 @@ class Pipeline:
                 notes.append(f"skipping stage '{name}': not implemented yet")
                 continue
             targets += self.steps_of(name, selected_seqs)
+        # Every bad value of the selected stages at once; steps upstream of them are checked as they are reached.
+        _refuse(CatalogError, "bad parameter value(s); nothing was run",
+                [problem for key in targets for problem in self.parameter_problems(key)])
         chosen: dict[StepKey, list[str]] = {}
         allowed = set(names)
 
@@ -284,10 +307,12 @@ class Pipeline:
                 if absent:
                     raise MissingInputError(
                         f"--only {only}: {step_label(key)} needs {', '.join(absent)}, which has not been produced; "
-                        f"run 'ggd-flow run --stage {only}' to build what it needs"
+                        f"build what it needs with: {run_command(*key)}"
                     )
         seq_order = {name: index for index, name in enumerate(self.catalog.sequences)}
         steps = sorted(chosen, key=lambda k: (self.order[k[0]], seq_order.get(k[1], -1)))
+        _refuse(InputDataError, "missing or unusable input(s); nothing was run",
+                [problem for key in steps for problem in self.input_problems(key)])
         return [PlannedStep(k, chosen[k]) for k in steps], notes
 
     def _stage_range(self, from_stage: str | None, to_stage: str | None) -> list[str]:
@@ -358,6 +383,7 @@ class Pipeline:
             "components": parts,
             "outputs": {name: str(path) for name, path in finals.items() if temps[name].exists()},
             "counts": counts,
+            "warnings": ctx.warnings,
             "wall_s": round(time.time() - started, 3),
             "peak_rss_mb": round(memory.peak_bytes / 2**20, 1),
             "started": time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(started)),
@@ -386,6 +412,13 @@ class Pipeline:
         tmp = manifest_path.parent / f".tmp-{secrets.token_hex(4)}.{manifest_path.name}"
         tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True, default=str))
         os.replace(tmp, manifest_path)
+
+
+def _refuse(error: type[GGDError], heading: str, problems: list[str]) -> None:
+    """Raise ``error``: ``heading``, then ``problems`` (each once, one a line); nothing when there are none."""
+    if problems:
+        lines = "\n  ".join(dict.fromkeys(problems))
+        raise error(f"{heading}:\n  {lines}")
 
 
 def _differences(old: dict, new: dict) -> list[str]:

@@ -25,6 +25,12 @@ def manifest_file(data_dir: Path, stage_name: str, seq: str | None) -> Path:
     return Path(data_dir) / "manifests" / stage_name / f"{seq if seq is not None else '_global'}.json"
 
 
+def run_command(stage_name: str, seq: str | None) -> str:
+    """``ggd-flow run --stage S [--seq Q]``: the command that (re)builds a step and whatever it needs. The CLI
+    adds the user's catalogs, data directory and parameters to every such command in a message."""
+    return f"ggd-flow run --stage {stage_name}" + (f" --seq {seq}" if seq is not None else "")
+
+
 @dataclass(frozen=True)
 class InputRef:
     """One artifact a step reads: dataset ``name`` of sequence ``seq`` (None for global datasets)."""
@@ -64,6 +70,9 @@ class Stage:
     """Raw files whose content goes into the fingerprint (readers of raw sources)."""
     fingerprint_extra: Callable[["StepContext"], Any] | None = None
     """Extra JSON-able values for the fingerprint (e.g. the version of a data generator)."""
+    check_inputs: Callable[["StepContext"], list[str]] | None = None
+    """Problems with what the step will read that can be seen before it runs (a source folder that does not
+    exist), one message each; the engine asks every step of a plan before the first runs and stops on any."""
     reads_sequence_config: bool = False
     """True puts the sequence's catalog entry (source, path, camera, ...) into the fingerprint."""
     applies_to: Callable[[dict], bool] | None = None
@@ -92,7 +101,19 @@ class StepContext:
     ``set_threads`` hook has already applied them before ``run`` (see ggd_flow.engine.hooks)."""
     temp_outputs: dict[str, Path] = field(default_factory=dict)
     current_frame: int | None = None
+    warnings: list[str] = field(default_factory=list)
+    """What :meth:`warn` was told; kept in the manifest and printed after the step."""
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("ggd_flow"))
+
+    @property
+    def sequence_file(self) -> Path | None:
+        """The catalog file that declares this step's sequence (None for global steps)."""
+        return self.catalog.sequence_files.get(self.seq) if self.seq is not None else None
+
+    def warn(self, message: str) -> None:
+        """Something the user should know about an otherwise good result (frames skipped, a guessed camera):
+        printed on the terminal when the step is done and kept in its manifest."""
+        self.warnings.append(message)
 
     @property
     def torch_threads(self) -> int:
@@ -106,7 +127,7 @@ class StepContext:
         if not ds.exists():
             raise MissingInputError(
                 f"stage '{self.stage.name}' needs dataset '{name}' for sequence '{self.seq}' at {ds.filepath}, "
-                "which does not exist; run its stage first (drop --only, or use --stage)"
+                f"which does not exist; build it and this step with: {run_command(self.stage.name, self.seq)}"
             )
         return ds.filepath
 

@@ -1,5 +1,9 @@
 """Camera models of the raw sequences: published calibrations and ``camera.yaml`` files.
 
+How a catalog's ``camera:`` is read (one rule, docs/ingest.md "Cameras"): ``auto`` or a known name
+(:data:`KNOWN_CAMERAS`) is that camera; any other value is the path of a camera file, relative to the
+folder of the catalog file that declares it (the catalog makes it absolute, as it does ``path:``).
+
 A ``camera.yaml`` holds ``fx fy cx cy`` (pixels), optionally ``width``/``height`` (the image size
 the calibration is for) and ``distortion`` (OpenCV order ``k1 k2 p1 p2 [k3 ...]``)::
 
@@ -14,6 +18,7 @@ the calibration is for) and ``distortion`` (OpenCV order ``k1 k2 p1 p2 [k3 ...]`
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -61,6 +66,8 @@ class CameraModel:
         return None if self.width is None or self.height is None else (self.height, self.width)
 
     def with_size(self, height: int, width: int) -> "CameraModel":
+        if self.name == AUTO_CAMERA:
+            return auto_camera(height, width)
         return replace(self, height=int(height), width=int(width))
 
 
@@ -74,6 +81,17 @@ KNOWN_CAMERAS: dict[str, CameraModel] = {
     "freiburg3": CameraModel(535.4, 539.2, 320.1, 247.6, (), 640, 480, "freiburg3"),
     "bonn": CameraModel(542.822841, 542.576870, 315.593520, 237.756098, (0.039903, -0.099343, -0.000730, -0.000144, 0.0), 640, 480, "bonn"),
 }
+
+
+AUTO_CAMERA = "auto"
+AUTO = CameraModel(math.nan, math.nan, math.nan, math.nan, name=AUTO_CAMERA)
+"""``camera: auto``, footage without calibration. Its numbers depend on the image size, so
+:meth:`CameraModel.with_size` (at the first frame) turns it into :func:`auto_camera`; until then they are NaN."""
+
+
+def is_camera_name(value: str) -> bool:
+    """Whether a ``camera:`` value names a camera (``auto`` or a known one) rather than a file."""
+    return value == AUTO_CAMERA or value in KNOWN_CAMERAS
 
 
 def parse_camera_config(values: object, where: str) -> CameraModel:
@@ -120,24 +138,47 @@ def load_camera_file(path: Path) -> CameraModel:
 def resolve_camera(spec: str | None, sequence_dir: Path, seq: str, default: str | None = None) -> CameraModel | None:
     """The camera of a sequence.
 
-    ``spec`` is a known name (``freiburg1``...), or a file (relative paths are taken inside
-    ``sequence_dir``). Without ``spec``, ``sequence_dir/camera.yaml`` is used when present, else
-    the ``default`` known name; None when there is none of these (the caller decides).
+    ``spec`` is ``auto`` (:data:`AUTO`), a known name (``freiburg1``...) or the path of a camera file
+    (see the module docstring; the catalog has made it absolute). Without ``spec``,
+    ``sequence_dir/camera.yaml`` is used when present, else the ``default`` known name; None when
+    there is none of these (the caller decides).
     """
     if spec is None:
         candidate = sequence_dir / CAMERA_FILE_NAME
         if candidate.is_file():
             return load_camera_file(candidate)
         return KNOWN_CAMERAS[default] if default is not None else None
+    if spec == AUTO_CAMERA:
+        return AUTO
     if spec in KNOWN_CAMERAS:
         return KNOWN_CAMERAS[spec]
-    path = Path(spec) if Path(spec).is_absolute() else sequence_dir / spec
-    if path.is_file():
-        return load_camera_file(path)
-    raise CatalogError(
-        f"sequence '{seq}': camera '{spec}' is neither a known camera ({', '.join(sorted(KNOWN_CAMERAS))}) nor an existing "
-        f"file (looked for {path}); name one of the known cameras or give the path of a camera.yaml"
-    )
+    problem = camera_file_problem(spec, seq)
+    if problem:
+        raise CatalogError(problem)
+    return load_camera_file(Path(spec))
+
+
+def camera_file_problem(spec: str, seq: str) -> str | None:
+    """Why ``camera: spec`` (not a camera name) names no existing file; None when it does."""
+    if Path(spec).is_file():
+        return None
+    return (f"sequence '{seq}': camera '{spec}' is neither a known camera ({', '.join(sorted(KNOWN_CAMERAS))}) nor an existing "
+            "file; name one of the known cameras, give the path of a camera.yaml (relative to the catalog file), "
+            "or write camera: auto for footage without calibration")
+
+
+def auto_camera(height: int, width: int) -> CameraModel:
+    """COLMAP's default pinhole for an image without calibration: focal length 1.2 x the long side
+    (about 45 degrees of field of view across it), principal point at the image centre, no distortion."""
+    focal = 1.2 * float(max(height, width))
+    return CameraModel(focal, focal, (width - 1) / 2.0, (height - 1) / 2.0, (), width, height, AUTO_CAMERA)
+
+
+def auto_camera_note(height: int, width: int) -> str:
+    """The warning a sequence ingested with ``camera: auto`` gets: what was assumed."""
+    return (f"no calibration (camera: auto): assumed COLMAP's default pinhole for its {width}x{height} images, focal "
+            f"length 1.2 x {max(height, width)} = {auto_camera(height, width).fx:g} px, principal point at the image "
+            "centre, no distortion; trajectories and maps are only as right as this guess (docs/ingest.md, 'camera: auto')")
 
 
 def nominal_camera(height: int, width: int) -> CameraModel:

@@ -11,7 +11,6 @@ listed with their reason.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
@@ -27,8 +26,6 @@ from ggd_flow.io.sources import RawFrame, SourceSequence
 from ggd_flow.io.spec import IngestConfig
 from ggd_flow.io.tum import interpolate_poses
 from ggd_flow.zarr_arrays import create_zarr_array
-
-log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -68,6 +65,8 @@ class FrameWriter:
             "uint8",
             {
                 **common,
+                "meaning": "RGB colour of each pixel, undistorted and resized",
+                "range": [0, 255],
                 "source": source.source,
                 "source_path": str(source.path),
                 "camera": camera.name,
@@ -75,12 +74,18 @@ class FrameWriter:
                 # Distorted cameras are undistorted into the largest view with data at every pixel.
                 "undistortion": "cropped to the valid region (OpenCV alpha=0)" if camera.has_distortion else "none needed",
             },
+            dimension_names=("frame", "y", "x", "rgb"),
         )
         self.depth = self.masks = None
         if source.has_depth:
-            self.depth = create_zarr_array(paths.gt_depth, None, (capacity, height, width), "float32", {**common, "units": "metres", "unknown": 0.0})
+            self.depth = create_zarr_array(paths.gt_depth, None, (capacity, height, width), "float32",
+                                           {**common, "units": "metres", "unknown": 0.0,
+                                            "meaning": "ground-truth depth along the optical axis (z); 0 = no measurement"},
+                                           dimension_names=("frame", "y", "x"))
         if source.has_masks:
-            self.masks = create_zarr_array(paths.gt_masks, None, (capacity, height, width), "bool", {**common, "true_means": "independently moving"})
+            self.masks = create_zarr_array(paths.gt_masks, None, (capacity, height, width), "bool",
+                                           {**common, "meaning": "True = the pixel belongs to an independently moving object (ground truth)"},
+                                           dimension_names=("frame", "y", "x"))
 
     def size_problem(self, raw: RawFrame) -> InputDataError | None:
         """An error for a frame whose size differs from the first frame's (None when it matches)."""
@@ -158,14 +163,15 @@ def ingest_sequence(
         if problem is not None:
             if not config.skip_bad_frames:
                 raise problem
-            log.warning("skipping frame %d: %s", raw.position, problem)
             skipped[raw.position] = str(problem)
             continue
         writer.write(len(kept), raw)
         depth_missing += int(source.has_depth and raw.depth is None)
         kept.append(raw.position)
     if not kept:
-        raise InputDataError(f"no frame of {source.path} could be ingested ({len(skipped)} skipped); see the reasons above")
+        first = min(skipped)
+        raise InputDataError(f"no frame of {source.path} could be ingested ({len(skipped)} skipped); "
+                             f"the first, source frame {first}: {skipped[first]}")
     writer.finish(len(kept))
     return _write_tables(source, paths, timestamps[kept], kept, poses, writer, depth_missing, skipped)
 

@@ -19,7 +19,7 @@ import numpy as np
 from ggd_flow.errors import CatalogError, InputDataError
 from ggd_flow.geometry import pose_from_tum, pose_to_tum
 from ggd_flow.io.bonn import bonn_camera_poses
-from ggd_flow.io.camera import CAMERA_FILE_NAME, KNOWN_CAMERAS, CameraModel, resolve_camera
+from ggd_flow.io.camera import CAMERA_FILE_NAME, KNOWN_CAMERAS, CameraModel, is_camera_name, resolve_camera
 from ggd_flow.io.davis import DAVIS_QUALITY, list_davis_sequence
 from ggd_flow.io.images import IMAGE_SUFFIXES, read_color_image, read_depth_png, read_mask_png
 from ggd_flow.io.spec import DAVIS_DEFAULT_FPS, SequenceSpec
@@ -121,7 +121,8 @@ def _camera_or_error(camera: CameraModel | None, spec: SequenceSpec, where: Path
     if camera is None:
         raise CatalogError(
             f"sequence '{spec.seq}': unknown camera: no 'camera:' key and no {CAMERA_FILE_NAME} in {where}; "
-            f"name a known camera ({', '.join(sorted(KNOWN_CAMERAS))}) or write a {CAMERA_FILE_NAME} (see docs/ingest.md)"
+            f"name a known camera ({', '.join(sorted(KNOWN_CAMERAS))}), write a {CAMERA_FILE_NAME} (see docs/ingest.md), "
+            "or, for footage without calibration, write camera: auto (COLMAP's default pinhole)"
         )
     return camera
 
@@ -302,7 +303,6 @@ def raw_files(spec: SequenceSpec) -> list[Path]:
         for sub in ("rgb", "depth", MASKS_FOLDER):
             if (path / sub).is_dir():
                 files += [p for p in (path / sub).iterdir() if p.is_file()]
-    if spec.camera is not None and spec.camera not in KNOWN_CAMERAS:
-        camera_file = Path(spec.camera) if Path(spec.camera).is_absolute() else (path if path.is_dir() else path.parent) / spec.camera
-        files.append(camera_file)
+    if spec.camera is not None and not is_camera_name(spec.camera):
+        files.append(Path(spec.camera))
     return sorted({p for p in files if p.is_file()})

@@ -11,8 +11,9 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ggd_flow.config import reject_unknown_keys
+from ggd_flow.config import did_you_mean, reject_unknown_keys
 from ggd_flow.errors import CatalogError
+from ggd_flow.io.camera import is_camera_name
 
 _COMMON_KEYS = frozenset({"source", "path", "camera", "resolution"})
 _PIPELINE_KEYS = frozenset({"params", "description", "split", "tags"})
@@ -60,7 +61,8 @@ class SequenceSpec:
     path: Path | None = None
     """The raw data: sequence folder, image folder, video file or DAVIS root (absolute)."""
     camera: str | None = None
-    """A known camera name or a camera file; None: ``camera.yaml`` next to the data or the source's default."""
+    """``auto``, a known camera name or a camera file (absolute once the catalog has loaded); None:
+    ``camera.yaml`` next to the data or the source's default."""
     resolution: object = "unset"
     """The entry's own resolution (overrides ``ingest.resolution``); ``"unset"`` when absent."""
     sequence: str | None = None
@@ -88,13 +90,14 @@ class SequenceSpec:
             if unknown:
                 raise CatalogError(
                     f"{where}: key '{unknown[0]}' is not used by source '{source}'; allowed keys: {', '.join(sorted(allowed))}"
+                    + did_you_mean(unknown[0], allowed)
                 )
             for key in _REQUIRED_KEYS[source]:
                 if entry.get(key) in (None, ""):
                     raise CatalogError(f"{where}: source '{source}' needs key '{key}' (see docs/ingest.md)")
         camera = entry.get("camera")
-        if camera is not None and not isinstance(camera, str):
-            raise CatalogError(f"{where}: key 'camera' must be a known camera name or a file path, got {camera!r}")
+        if camera is not None and (not isinstance(camera, str) or not camera):
+            raise CatalogError(f"{where}: key 'camera' must be auto, a known camera name or a file path, got {camera!r}")
         fps = entry.get("fps")
         if fps is not None and (isinstance(fps, bool) or not isinstance(fps, (int, float)) or fps <= 0):
             raise CatalogError(f"{where}: key 'fps' must be a positive number, got {fps!r}")
@@ -152,14 +155,15 @@ def _absolute(value: str, folder: Path) -> str:
 
 def check_catalog_entry(seq: str, entry: dict, folder: Path) -> dict:
     """A catalog sequence entry, checked as :meth:`SequenceSpec.from_entry` does, with its relative
-    ``path`` (and a ``camera`` that is a ``.yaml`` file) made absolute against ``folder``, the folder
-    of the catalog file that declares it. Raises CatalogError naming the key at fault."""
+    ``path`` and ``camera`` file (any ``camera:`` that is not ``auto`` or a known name) made absolute
+    against ``folder``, the folder of the catalog file that declares it. Raises CatalogError naming
+    the key at fault."""
     if not isinstance(entry, dict):
         raise CatalogError(f"catalog sequence '{seq}': expected a mapping with a 'source' key, got {type(entry).__name__}")
     entry = dict(entry)
     if entry.get("path"):
         entry["path"] = _absolute(str(entry["path"]), folder)
-    if isinstance(entry.get("camera"), str) and entry["camera"].endswith((".yaml", ".yml")):
+    if isinstance(entry.get("camera"), str) and entry["camera"] and not is_camera_name(entry["camera"]):
         entry["camera"] = _absolute(entry["camera"], folder)
     SequenceSpec.from_entry(entry, seq)
     return entry

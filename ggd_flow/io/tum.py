@@ -8,12 +8,15 @@
 * Poses at frame timestamps (:func:`interpolate_poses`): slerp/linear interpolation between the
   two bracketing ground-truth samples when both lie closer than ``max_dt`` to the frame; the
   nearest sample when only it does (first/last frame just outside the mocap span); uncovered otherwise.
+* What is legal but likely a mistake (:func:`frame_list_warnings`): files in ``rgb/`` that
+  ``rgb.txt`` does not list, and time steps far above the frame interval (dropped frames).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -74,6 +77,48 @@ def parse_list_file(path: Path) -> list[ListEntry]:
         entries.append(ListEntry(timestamp, fields[1], number))
     _check_increasing([e.timestamp for e in entries], [e.line for e in entries], path)
     return entries
+
+
+GAP_FACTOR = 3.0
+"""A time step over this many median frame intervals is reported: frames were probably dropped there."""
+LISTED_AT_MOST = 5
+"""File names a warning lists before it says how many more there are."""
+
+
+def unlisted_files(folder: Path, listed: Sequence[str]) -> list[Path]:
+    """Files in ``folder`` (``rgb/``) that are not among the ``listed`` paths: the list file leaves them out."""
+    named = {Path(name) for name in listed}
+    return [p for p in sorted(folder.iterdir()) if p.is_file() and not p.name.startswith(".") and p not in named]
+
+
+def timestamp_gaps(timestamps: np.ndarray, factor: float = GAP_FACTOR) -> list[int]:
+    """Frames ``i`` whose time step from frame ``i - 1`` exceeds ``factor`` x the median step (``timestamps: [N]`` s, increasing)."""
+    steps = np.diff(np.asarray(timestamps, np.float64))
+    if len(steps) < 2:
+        return []
+    return [int(i) + 1 for i in np.flatnonzero(steps > factor * np.median(steps))]
+
+
+def frame_list_warnings(root: Path, files: Sequence[str], timestamps: np.ndarray) -> list[str]:
+    """One message per thing a user should hear about a sequence's frame list: files of ``root/rgb`` that
+    ``rgb.txt`` leaves out, and each gap in the frames' ``timestamps`` ``[N]`` (``files`` are the frames' paths)."""
+    messages = []
+    if (root / "rgb.txt").is_file() and (root / "rgb").is_dir():
+        left_out = unlisted_files(root / "rgb", files)
+        if left_out:
+            names = ", ".join(p.name for p in left_out[:LISTED_AT_MOST])
+            more = f" and {len(left_out) - LISTED_AT_MOST} more" if len(left_out) > LISTED_AT_MOST else ""
+            messages.append(f"{len(left_out)} file(s) in {root / 'rgb'} are not listed in {root / 'rgb.txt'} and were not "
+                            f"ingested: {names}{more}; add them to rgb.txt if they belong to the sequence")
+    steps = np.diff(np.asarray(timestamps, np.float64))
+    gaps = timestamp_gaps(timestamps)
+    for i in gaps[:LISTED_AT_MOST]:
+        messages.append(f"source frames {i - 1} and {i} ({Path(files[i - 1]).name}, {Path(files[i]).name}) are {steps[i - 1]:.3f} s "
+                        f"apart, {steps[i - 1] / np.median(steps):.0f}x the median frame interval of {np.median(steps):.4f} s: "
+                        "frames are missing there, and tracking may lose the camera across the gap")
+    if len(gaps) > LISTED_AT_MOST:
+        messages.append(f"and {len(gaps) - LISTED_AT_MOST} more such gaps")
+    return messages
 
 
 def parse_trajectory_file(path: Path) -> tuple[np.ndarray, np.ndarray]:

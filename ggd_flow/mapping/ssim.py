@@ -119,9 +119,12 @@ def adaptive_moments(
     sums = window_sums(stack, kernel)
     norm = sums[:, :1]  # [B, 1, H, W] N_ad
     # N_ad > 0 exactly when some static pixel lies in the window: decided by a max-pool of the mask,
-    # which is exact, rather than by comparing a floating convolution with 0.
-    radius = (kernel.shape[0] - 1) // 2
-    valid = F.max_pool2d(keep.to(x.dtype), kernel_size=kernel.shape[0], stride=1, padding=radius) > 0
+    # which is exact, rather than by comparing a floating convolution with 0. Separable (rows, then
+    # columns): the same maximum as the square pool at a fraction of its cost.
+    size = kernel.shape[0]
+    radius = (size - 1) // 2
+    rows = F.max_pool2d(keep.to(x.dtype), kernel_size=(1, size), stride=1, padding=(0, radius))
+    valid = F.max_pool2d(rows, kernel_size=(size, 1), stride=1, padding=(radius, 0)) > 0
     safe_norm = torch.where(valid, norm, torch.ones((), dtype=x.dtype, device=x.device))
     zero = torch.zeros((), dtype=x.dtype, device=x.device)
     means = torch.where(valid, sums[:, 1:] / safe_norm, zero)  # [B, 5C, H, W] E_ad[.]

@@ -74,7 +74,9 @@ def absolute_trajectory_error(
     """ATE statistics (metres) after aligning the estimate onto the reference.
 
     Returns ``rmse, mean, median, std, min, max, sse`` (floats), ``pairs`` (K), ``align``,
-    ``scale`` (the Sim(3) scale; 1.0 otherwise) and ``errors`` (``[K]`` float64 per-pose errors).
+    ``scale`` (the Sim(3) scale; 1.0 otherwise), ``errors`` (``[K]`` float64 per-pose errors) and the
+    alignment itself, ``rotation`` ``[3, 3]`` and ``translation`` ``[3]``: an estimated position ``p``
+    lands at ``scale * rotation @ p + translation`` (identity for ``none``).
     Raises ValueError for an unknown ``align`` or too few / degenerate positions.
     """
     reference = np.asarray(reference_poses, np.float64)
@@ -87,7 +89,7 @@ def absolute_trajectory_error(
         raise ValueError("absolute_trajectory_error needs at least one pose pair")
     ref_xyz = reference[:, :3, 3]
     est_xyz = estimate[:, :3, 3]
-    scale = 1.0
+    rotation, translation, scale = np.eye(3), np.zeros(3), 1.0
     if align != "none":
         rotation, translation, scale = umeyama_alignment(est_xyz, ref_xyz, with_scale=align == "sim3")
         est_xyz = scale * est_xyz @ rotation.T + translation
@@ -105,6 +107,8 @@ def absolute_trajectory_error(
         "align": align,
         "scale": float(scale),
         "errors": errors,
+        "rotation": rotation,
+        "translation": translation,
     }
 
 
@@ -119,6 +123,8 @@ def evaluate_trajectory(
 ) -> dict:
     """Associate two timed trajectories by timestamp, then :func:`absolute_trajectory_error`.
 
+    The result also holds which poses were matched: ``reference_indices`` and ``estimate_indices``
+    (``[K]`` int64, in the order of ``errors``).
     Raises InputDataError, naming both trajectories, when fewer than ``MIN_PAIRS`` poses match
     or the matched positions cannot be aligned.
     """
@@ -134,9 +140,10 @@ def evaluate_trajectory(
             "or allow a larger time difference"
         )
     try:
-        return absolute_trajectory_error(ref_poses[ref_idx], est_poses[est_idx], align)
+        result = absolute_trajectory_error(ref_poses[ref_idx], est_poses[est_idx], align)
     except ValueError as exc:
         raise InputDataError(f"cannot align {estimate_name} to {reference_name}: {exc}") from None
+    return {**result, "reference_indices": ref_idx, "estimate_indices": est_idx}
 
 
 def path_length(poses: np.ndarray) -> float:  # poses: [N, 4, 4] float64
