@@ -19,8 +19,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import pandas as pd  # noqa: E402
+from ablation_tables import save_ablation_table  # noqa: E402
 
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
 from ggd_flow.engine.parallel import run_sequential  # noqa: E402
@@ -72,14 +74,7 @@ def main() -> int:
     print(f"\nstatic pixels: {', '.join(sorted({results[(variants[-1], seq)]['render_mask_source'] for seq in args.seq}))} masks")
     table = pd.DataFrame([{"variant": name, "seq": seq, "psnr_static_db": row["psnr_static_db"], "ssim_static": row["ssim_static"],
                            "map_wall_s": row["map_wall_s"]} for (name, seq), row in results.items()])
-    out = args.data_dir / "07_eval" / "ablations" / "mapping.parquet"  # the report's ablation section shows it
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if out.exists():  # keep the rows of sequences this run did not measure (runs may split the sequences)
-        earlier = pd.read_parquet(out)
-        table = pd.concat([earlier[~earlier["seq"].isin(args.seq)], table], ignore_index=True)
-    temporary = out.with_name(f".{out.name}.tmp")
-    table.to_parquet(temporary, index=False)
-    temporary.replace(out)
+    out = save_ablation_table(args.data_dir, "mapping", table)
     print(f"table: {out}")
     return 0
 

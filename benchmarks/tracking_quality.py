@@ -5,7 +5,8 @@
 Runs the pipeline up to the masks on catalogs/tracking.yaml (cached), then tracks every sequence with
 each variant (the catalog's tracking parameters with one change) through the same library call the
 track stage makes, and scores it with the evaluate stage's ATE. Rows say which sequences chose the
-settings (validation) and which did not (test).
+settings (validation) and which did not (test). The rows also go to ``DATA/07_eval/ablations/tracking.parquet``,
+which the report shows.
 """
 
 from __future__ import annotations
@@ -17,11 +18,14 @@ import sys
 import time
 from pathlib import Path
 
+import pandas as pd
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from ablation_tables import save_ablation_table  # noqa: E402
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
 from ggd_flow.geometry import intrinsics_from_attrs  # noqa: E402
 from ggd_flow.io.poses import read_poses  # noqa: E402
@@ -79,6 +83,7 @@ def main() -> int:
     seqs = args.seq or list(catalog.sequences)
     print("\n| sequence | role | " + " | ".join(f"{v}: ATE cm (std) / % path" for v in args.variants) + " | keyframes | frames/s |")
     print("|---|---|" + "---|" * len(args.variants) + "---|---|")
+    rows = []
     for seq in seqs:
         cells, info = [], None
         for variant in args.variants:
@@ -86,11 +91,15 @@ def main() -> int:
             if row is None:
                 cells.append("n/a")
                 continue
+            rows.append({"variant": variant, "seq": seq, "ate_rmse_cm": row["rmse_cm"], "ate_std_cm": row["std_cm"],
+                         "ate_percent_of_path": row["percent"]})
             info = info or row
             cells.append(f"{row['rmse_cm']:.2f} ({row['std_cm']:.2f}) / {row['percent']:.2f}")
         role = ROLES.get(seq, "test")
         print(f"| {seq} | {role} | " + " | ".join(cells) + f" | {info['keyframes'] if info else '-'} | {info['fps'] if info else 0:.1f} |",
               flush=True)
+    if rows:  # the report's ablation section shows it
+        print(f"table: {save_ablation_table(Path(args.data_dir), 'tracking', pd.DataFrame(rows))}")
     return 0
 
 

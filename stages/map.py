@@ -81,10 +81,7 @@ def run(ctx: StepContext) -> dict:
     mapper.refine(lambda steps: ctx.progress(steps, total=len(steps), desc="refinement steps"))
 
     gaussians = mapper.gaussians
-    ctx.save("gaussians", {
-        "means": gaussians.means, "colors_rgb": gaussians.colors, "opacities": gaussians.opacities(),
-        "scales": gaussians.scales(), "quats": gaussians.quats,
-    })
+    ctx.save("gaussians", gaussians.ply_arrays())
     attrs = {"frames": "every frame of frames.zarr, rendered from its tracked pose", "keyframe_frames": keyframe_frames.tolist()}
     renders_path, uncertainty_path = ctx.output_path("renders"), ctx.output_path("uncertainty")
     per_pixel = ("frame", "y", "x")

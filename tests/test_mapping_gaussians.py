@@ -136,6 +136,16 @@ def test_gaussian_map_checks_shapes_and_concatenates():
         new_gaussians(torch.zeros(1, 3), torch.zeros(1, 3), torch.ones(1), 1.0)
 
 
+def test_ply_arrays_of_saturated_opacities_write_and_read_back(tmp_path):
+    from ggd_flow.mapping.ply import read_gaussian_ply, write_gaussian_ply
+
+    gaussians = new_gaussians(torch.zeros(3, 3), torch.full((3, 3), 0.5), torch.full((3,), 0.01), 0.5)
+    gaussians.opacity_logits = torch.tensor([40.0, -40.0, 0.0])  # float32 sigmoid: exactly 1 and 0
+    write_gaussian_ply(tmp_path / "g.ply", **{name: value.numpy() for name, value in gaussians.ply_arrays().items()})
+    opacities = read_gaussian_ply(tmp_path / "g.ply")["opacities"]
+    assert opacities[0] > 1 - 1e-6 and opacities[1] < 1e-6 and opacities[2] == pytest.approx(0.5)
+
+
 def test_upsampled_keyframe_depth_matches_the_grid_and_drops_unobserved():
     stride, rows, cols = 8, 3, 4
     inverse = np.full((rows, cols), 0.5, np.float32)

@@ -56,6 +56,17 @@ class GaussianMap:
     def opacities(self) -> Tensor:  # [N]
         return torch.sigmoid(self.opacity_logits)
 
+    def ply_arrays(self) -> dict[str, Tensor]:
+        """The arguments of :func:`ggd_flow.mapping.ply.write_gaussian_ply` (detached).
+
+        The file stores opacity logits; a float32 sigmoid rounds to exactly 1 above a logit of about 17 (an
+        opaque Gaussian), so logits are clipped to +-15 first (opacity within 3e-7 of 0 or 1, as rendered).
+        """
+        return {
+            "means": self.means.detach(), "colors_rgb": self.colors.detach(), "scales": self.scales().detach(),
+            "opacities": torch.sigmoid(self.opacity_logits.detach().clamp(-15.0, 15.0)), "quats": self.quats.detach(),
+        }
+
     def concatenate(self, other: "GaussianMap") -> "GaussianMap":
         """This map followed by ``other`` (new leaf tensors, detached)."""
         return GaussianMap(*(torch.cat([a.detach(), b.detach()]) for a, b in zip(self.tensors(), other.tensors())))
