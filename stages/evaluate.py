@@ -76,9 +76,10 @@ def run(ctx: StepContext) -> dict:
         })
         counts = {"pairs": ate["pairs"], "ate_rmse_cm": round(row["ate_rmse_cm"], 3)}
     row.update(rendering_row(ctx))
-    if ctx.has_input("renders"):
+    rendered = row["render_mask_source"] != ""  # set exactly when there were renders to score
+    if rendered:
         counts["psnr_static_db"] = round(row["psnr_static_db"], 2)
-    row["note"] = "; ".join(part for part in (row["note"], LPIPS_NOTE if ctx.has_input("renders") else "no renders") if part)
+    row["note"] = "; ".join(part for part in (row["note"], LPIPS_NOTE if rendered else "no renders") if part)
     ctx.save("metrics", pd.DataFrame([row], columns=list(COLUMNS)))
     return counts
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from ggd_flow.mapping.config import MappingConfig
-from ggd_flow.mapping.mapper import LOG_COLUMNS, KeyframeView, Mapper, psnr
+from ggd_flow.mapping.mapper import LOG_COLUMNS, KeyframeView, Mapper
+from ggd_flow.metrics.rendering import masked_psnr as psnr
 
 H, W = 24, 32
 FOCAL = 30.0

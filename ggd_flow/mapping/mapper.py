@@ -10,7 +10,6 @@ One optimisation step renders one keyframe view and takes two Adam steps:
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -23,6 +22,7 @@ from ggd_flow.mapping.losses import isotropic_loss, mapping_loss, photometric_de
 from ggd_flow.mapping.rasterize import Render, render
 from ggd_flow.mapping.ssim import adaptive_ssim_loss
 from ggd_flow.mapping.uncertainty import UncertaintyMLP, patch_to_pixels
+from ggd_flow.metrics.rendering import masked_psnr
 
 LOG_COLUMNS = ("phase", "keyframes", "view_frame", "step", "loss", "l_3dgs", "l_ssim_dy", "psnr_static_db", "gaussians", "seconds")
 """One row of :attr:`Mapper.log` per optimisation step; ``seconds`` counts from the mapper's creation."""
@@ -41,19 +41,6 @@ class KeyframeView:
     camera_to_world: Tensor  # [4, 4]
 
 
-def psnr(
-    rendered: Tensor,  # [H, W, 3] in [0, 1]
-    reference: Tensor,  # [H, W, 3] in [0, 1]
-    mask: Tensor,  # [H, W] bool: the pixels that count
-) -> float:
-    """PSNR in dB over the masked pixels (all channels), peak 1; NaN without pixels, inf when equal."""
-    count = int(mask.sum())
-    if count == 0:
-        return float("nan")
-    mse = float(((rendered - reference) ** 2)[mask].mean())
-    return float("inf") if mse == 0 else -10.0 * math.log10(mse)
-
-
 class Mapper:
     """The map of one sequence, built keyframe by keyframe."""
 
@@ -69,11 +56,12 @@ class Mapper:
         self.intrinsics = intrinsics.to(self.device, torch.float32)
         self.height, self.width = size
         self.generator = torch.Generator().manual_seed(config.seed)
-        torch.manual_seed(config.seed)  # the MLP's initial weights
         self.gaussians = GaussianMap.empty(torch.float32, self.device)
         self.views: list[KeyframeView] = []
         self.exposures = torch.zeros((0, 2), device=self.device)  # [K, 2] (a, b): exp(a) I + b
-        self.uncertainty_model = UncertaintyMLP(feature_channels, config.uncertainty_hidden, config.uncertainty_floor).to(self.device)
+        with torch.random.fork_rng(devices=[]):  # seeded initial weights, the caller's global RNG left as it was
+            torch.manual_seed(config.seed)
+            self.uncertainty_model = UncertaintyMLP(feature_channels, config.uncertainty_hidden, config.uncertainty_floor).to(self.device)
         self.uncertainty_optimizer = torch.optim.Adam(self.uncertainty_model.parameters(), lr=config.lr_uncertainty)
         self.scene_scale: float | None = None
         self.log: list[tuple] = []
@@ -197,7 +185,7 @@ class Mapper:
             self.uncertainty_optimizer.step()
 
         self.steps += 1
-        quality = psnr(rgb_render[0].detach().clamp(0, 1).permute(1, 2, 0), view.rgb, ~view.dynamic)
+        quality = masked_psnr(rgb_render[0].detach().clamp(0, 1).permute(1, 2, 0), view.rgb, ~view.dynamic)
         self.log.append((phase, len(self.views), view.frame, self.steps, loss.item(), l_3dgs.item(), l_ssim.item(), quality,
                          len(self.gaussians), time.perf_counter() - self.started))
 

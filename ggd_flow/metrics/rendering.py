@@ -7,7 +7,8 @@
   the static pixels. A plain SSIM would let the mover, visible in the input but not in the render, lower
   the score of the static pixels next to it.
 
-No file I/O; uint8 frames in, floats out.
+No file I/O; uint8 frames in, floats out. :func:`masked_psnr` is the PSNR on tensors, which the mapper also
+logs per optimisation step.
 """
 
 from __future__ import annotations
@@ -18,6 +19,19 @@ import numpy as np
 import torch
 
 from ggd_flow.mapping.ssim import adaptive_ssim_map
+
+
+def masked_psnr(
+    rendered: torch.Tensor,  # [H, W, 3] in [0, 1]
+    reference: torch.Tensor,  # [H, W, 3] in [0, 1]
+    mask: torch.Tensor,  # [H, W] bool: the pixels that count
+) -> float:
+    """PSNR in dB over the masked pixels (all channels), peak 1; NaN without pixels, inf for equal images."""
+    count = int(mask.sum())
+    if count == 0:
+        return float("nan")
+    mse = float(((rendered - reference) ** 2)[mask].mean())
+    return float("inf") if mse == 0 else -10.0 * math.log10(mse)
 
 
 def static_psnr_ssim(
@@ -32,14 +46,13 @@ def static_psnr_ssim(
     assert static.shape == render.shape[:2] and static.dtype == bool, f"static is [H, W] bool, got {static.dtype} {static.shape}"
     if not static.any():
         return float("nan"), float("nan")
-    x = render.astype(np.float64) / 255.0
-    y = frame.astype(np.float64) / 255.0
-    mse = float(((x - y) ** 2)[static].mean())
-    psnr = float("inf") if mse == 0 else -10.0 * math.log10(mse)
+    x = torch.from_numpy(render.astype(np.float64) / 255.0)
+    y = torch.from_numpy(frame.astype(np.float64) / 255.0)
+    mask = torch.from_numpy(static)
+    psnr = masked_psnr(x, y, mask)
 
-    def as_batch(image: np.ndarray) -> torch.Tensor:  # [1, 3, H, W]
-        return torch.from_numpy(image).permute(2, 0, 1)[None]
+    def as_batch(image: torch.Tensor) -> torch.Tensor:  # [1, 3, H, W]
+        return image.permute(2, 0, 1)[None]
 
-    mask = torch.from_numpy(static)[None, None]
-    ssim_map = adaptive_ssim_map(as_batch(x), as_batch(y), mask)[0, 0].numpy()
+    ssim_map = adaptive_ssim_map(as_batch(x), as_batch(y), mask[None, None])[0, 0].numpy()
     return psnr, float(ssim_map[static].mean())
