@@ -31,6 +31,7 @@ datasets:
   gt_masks:      {type: zarr,           filepath: "02_frames/{seq}/gt_masks.zarr"}
   features:      {type: zarr,           filepath: "03_features/{seq}.zarr"}
   flow:          {type: zarr,           filepath: "03_flow/{seq}.zarr"}
+  depth:         {type: zarr,           filepath: "03_depth/{seq}.zarr"}   # on demand: Depth Anything V2 per frame (docs/depth.md)
   gmm_model:     {type: torch,          filepath: "models/gmm/${features.backbone}.pt"}
   masks:         {type: zarr,           filepath: "04_masks/{seq}.zarr"}
   mask_metrics:  {type: parquet,        filepath: "07_eval/masks/{seq}.parquet"}
@@ -63,6 +64,16 @@ params:
     precision: fp32          # fp32 | bf16-autocast | bf16 (whole network in bfloat16); see docs/features.md for speed and accuracy
     device: cpu              # cpu | cuda
     compile: false           # torch.compile the network (needs a C++ compiler; one-off compile; faster, see docs/features.md)
+  depth:                     # monocular depth prior, Depth Anything V2 (on demand: tracking.depth_prior: network; docs/depth.md)
+    encoder: vits            # vits (Apache-2.0 weights) | vitb | vitl (CC-BY-NC-4.0 weights)
+    head: relative           # relative (inverse depth up to scale and shift) | metric_hypersim (indoor, 20 m) | metric_vkitti (outdoor, 80 m)
+    weights: null            # path to the official .pth (null: its official name in $TORCH_HOME/hub/checkpoints); never downloaded
+    max_depth: null          # metric heads: metres at full scale (null: the checkpoint's, 20 / 80)
+    input_size: null         # shorter side at the network's input (official demo: 518); null: the frames' shorter side, rounded down to x14
+    precision: fp32          # fp32 | bf16 (whole network in bfloat16; speed and accuracy in docs/depth.md)
+    batch_size: 4            # frames per forward pass
+    device: cpu              # cpu | cuda
+    threads: 0               # torch threads (0: one per core given to this worker)
   flow:
     dis_preset: medium       # OpenCV DIS preset: ultrafast | fast | medium (see docs/motion_cue.md for speed/J)
     # The shipped motion model runs best on this finer flow but was trained on the preset's (all three null):
@@ -135,11 +146,13 @@ params:
   masks:
     model: shipped           # shipped (ggd_flow/motion/weights/gmm_<backbone>.pt) | trained (data/models/gmm/<backbone>.pt, runs gmm_train)
     dilation_radius: 2       # disk radius (pixels) for dilating the Otsu mask
+    queue_padding: first     # the GMM's queue before frame 0: first (frame 0, then with frame 1's cue) | zeros (as trained; docs/gmm.md)
+    refiner_reach: 7         # the refined mask stays within this many pixels of the GMM's own mask (null: unconstrained)
   tracking:                  # masked dense bundle adjustment (ggd_flow.tracking.config.TrackingConfig, docs/tracking.md)
     masks: gmm               # dynamic mask M: gmm (masks stage) | gt (ground truth) | none
     static_weight: mask      # S from M: mask (S = 1 - M, the paper's) | prob (S = 1 - prob, soft; gmm only)
     static_floor: 0.0        # lowest static weight (0: masked pixels contribute nothing)
-    depth_prior: none        # D_est: none | gt (the sequence's depth) | external (tracking.depth_prior_path)
+    depth_prior: none        # D_est: none | gt (the sequence's depth) | external (tracking.depth_prior_path) | network (the depth stage; relative: scale and shift fitted per keyframe)
     depth_prior_path: null   # external: a zarr [N, H, W] metres or a folder of TUM depth PNGs; {seq} is replaced
     lambda_depth: 1000.0     # lambda_d of the prior term lambda_d sum S (d - 1/D_est)^2 (inverse depth in 1/m against px^2; docs/tracking.md)
     lambda_smooth: 0.01      # lambda_s of the smoothness term ||log(T_{k-1}^-1 T_k)||^2
@@ -180,6 +193,7 @@ params:
     knn_k: 10                # static neighbours each fill Gaussian draws its depth and colour from (the paper's)
     fill_scale: 1.5          # fill Gaussians are this much larger than inserted ones
     fill_opacity: 0.8        # and this opaque
+    fill_placeholder: false  # true: fill Gaussians give way to the real surface once it is seen (docs/mapping.md)
     t_max: 0.1               # T_max of the uncertainty prior L_prior = sum M |1/U - T_max| (the paper's)
     lambda_d: 0.5            # weight of the depth term in L_3DGS (the paper's)
     lambda_photometric: 1.0  # lambda_1 of the mapping loss (L_3DGS)
@@ -207,6 +221,9 @@ params:
   evaluate:
     align: sim3              # Umeyama alignment before ATE: sim3 (monocular: the scale is arbitrary) | se3 | none
     max_time_difference: 0.01  # seconds; evo's default for matching estimate and ground-truth timestamps
+    lpips: alex              # LPIPS on static regions: alex | vgg | none; needs weights you bring (docs/mapping.md, "LPIPS")
+    lpips_backbone: null     # torchvision's classifier .pth (null: $TORCH_HOME/hub/checkpoints/alexnet-owt-7be5be79.pth)
+    lpips_heads: null        # lpips' v0.1 heads <net>.pth (null: from an installed `lpips` package)
   report:                    # the run report, 08_reporting/report.html and report.md (docs/report.md)
     strip_frames: 6          # frames shown per sequence in the mask, render and uncertainty strips (evenly spaced)
     viewer_points: 50000     # most Gaussian centres per sequence in the 3D view (a seeded random subset)

@@ -1,5 +1,22 @@
 """GMM quality vs baselines, and ablations, on sequences the models never saw.
 
+Cross-validation (``--folds 7``, the protocol of docs/gmm.md, "Protocol"): the 14 DAVIS sequences in
+folds of 2 (``ggd_flow.motion.protocol.davis_folds``); for each fold and variant a GMM is trained
+on the other DAVIS sequences but the next fold's pair, plus the 8 toy training sequences, early-stopped
+on that pair plus toy_val_1, and scored (causally, with the catalog's ``masks:`` settings) on the fold's
+own pair and on the toy test seeds (``--toy-test``, default toy_test_101..103, which no decision used).
+The table gives DAVIS J and F as mean ± standard deviation over the 14 sequences (each scored by
+the one model that never saw it) and toy J and F as mean ± standard deviation over the folds'
+models, with the classical baseline and the empty mask on the same sequences:
+
+    nice -n 10 .venv/bin/python benchmarks/gmm_quality.py --catalog catalogs/davis.yaml \
+        --catalog catalogs/masks_protocol.yaml --data-dir DATA --folds 7 --minutes 4 --threads 1 \
+        --variants "gmm (default)" --out DATA/07_eval/gmm_cv
+
+Without ``--folds``: the fixed split below, each model scored on its as-trained path (zero queue
+padding, unconstrained refiner: ``InferenceOptions()``), as the tables of docs/gmm.md that predate
+the protocol were.
+
 Needs the features, flow and gt_masks artifacts of the catalog's sequences (DAVIS + toy):
 
     ggd-flow --catalog catalogs/davis.yaml --data-dir DATA run --to flow
@@ -35,8 +52,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
 from ggd_flow.metrics.masks import sequence_scores  # noqa: E402
 from ggd_flow.motion.gmm import GMM  # noqa: E402
-from ggd_flow.motion.infer import evaluate_gmm, load_gmm, load_refiner, predict_training_sequence  # noqa: E402
+from ggd_flow.motion.infer import (  # noqa: E402
+    InferenceOptions, evaluate_gmm, load_gmm, load_refiner, predict_training_sequence)
+from ggd_flow.motion.masks import MasksConfig  # noqa: E402
 from ggd_flow.motion.postprocess import binarize, classical_motion_prob  # noqa: E402
+from ggd_flow.motion.protocol import MOVERS_TEST, TOY_TRAIN, TOY_VALIDATION, davis_folds  # noqa: E402
 from ggd_flow.motion.refine import MaskRefiner  # noqa: E402
 from ggd_flow.motion.refine_train import train_refiner  # noqa: E402
 from ggd_flow.motion.train import train_gmm  # noqa: E402
@@ -70,13 +90,15 @@ REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
 """Refiner variant name -> overrides of the catalog's ``gmm.refiner:`` and ``gmm.refiner_training:`` blocks."""
 
 
-def load_sequence(catalog, seq: str) -> TrainingSequence:
-    """Everything a GMM or its refiner reads, in memory (the cue too: variants without it drop it)."""
+def load_sequence(catalog, seq: str, pixels: bool = True) -> TrainingSequence:
+    """Everything a GMM (and with ``pixels`` its refiner) reads, in memory (the cue too: variants
+    without it drop it)."""
     def open_(name):
         return catalog.dataset(name, seq).load()
 
-    return load_training_sequence(seq, open_("features"), open_("gt_masks"), open_("flow"), open_("frames"),
-                                  synthetic=is_synthetic(catalog.sequences[seq]), use_cue=True, dense_flow=True)
+    return load_training_sequence(seq, open_("features"), open_("gt_masks"), open_("flow"),
+                                  open_("frames") if pixels else None,
+                                  synthetic=is_synthetic(catalog.sequences[seq]), use_cue=True, dense_flow=pixels)
 
 
 def file_stem(method: str) -> str:
@@ -94,18 +116,93 @@ def score(masks_by_seq: dict[str, list[np.ndarray]], gts: dict[str, TrainingSequ
 
 
 def gmm_masks(
-    model: GMM, sequences: dict[str, TrainingSequence], radius: int, refiner: MaskRefiner | None = None
+    model: GMM, sequences: dict[str, TrainingSequence], radius: int, refiner: MaskRefiner | None = None,
+    options: InferenceOptions = InferenceOptions(),
 ) -> dict[str, list[np.ndarray]]:
-    return {seq: [p.mask for p in predict_training_sequence(model, data, radius, refiner)] for seq, data in sequences.items()}
+    return {seq: [p.mask for p in predict_training_sequence(model, data, radius, refiner, options)]
+            for seq, data in sequences.items()}
+
+
+def classical_masks(catalog, sequences: dict[str, TrainingSequence], radius: int) -> dict[str, list[np.ndarray]]:
+    """The classical baseline (residual, Otsu, nothing-moves rule, dilation) of each sequence."""
+    masks = {}
+    for seq, data in sequences.items():
+        residual = catalog.dataset("flow", seq).load()["residual"]
+        masks[seq] = [binarize(classical_motion_prob(np.asarray(residual[i], np.float32)), radius) for i in range(len(data))]
+    return masks
+
+
+def spread(values) -> str:
+    """``mean ± standard deviation`` of ``values`` (population; 0 for one value)."""
+    return f"{np.mean(values):.3f} ± {np.std(values):.3f}"
+
+
+def train_variant(name: str, overrides: dict, train: list[TrainingSequence], val: list[TrainingSequence],
+                  minutes: float, radius: int) -> tuple[GMM, dict, float]:
+    """One variant trained (``overrides``: a whole ``gmm:`` block), capped at ``minutes``, early-stopped
+    on ``val``: the model, its checkpoint and the training minutes."""
+    variant = GMMTrainingParams.from_params(overrides)
+    model_config = variant.model_config(int(train[0].features.shape[-1]))
+    strip = (lambda s: s) if model_config.cue_channels else (lambda s: replace(s, cue=None))
+    began = time.monotonic()
+    result = train_gmm(model_config, replace(variant.training, max_minutes=minutes), [strip(s) for s in train],
+                       lambda m: evaluate_gmm(m, [strip(s) for s in val], radius), {},
+                       log=lambda line: print(f"  [{name}] {line}", flush=True))
+    return load_gmm({**result.checkpoint}, name), result.checkpoint, (time.monotonic() - began) / 60
+
+
+def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | None) -> None:
+    """Leave-sequences-out cross-validation over DAVIS (see the module docstring): prints one table."""
+    folds = davis_folds(folds=args.folds)
+    davis = [name for fold in folds for name in fold.test]
+    data = {s: load_sequence(catalog, s, pixels=False) for s in davis + list(TOY_TRAIN + TOY_VALIDATION) + args.toy_test}
+    radius = GMMTrainingParams.from_params(params).val_dilation_radius
+    options = MasksConfig.from_params(catalog.params_for(None)["masks"]).inference_options()
+    toys = {s: data[s] for s in args.toy_test}
+    per_sequence = []  # method, fold, sequence, J, F
+
+    def record(method: str, fold: int | None, masks_for: dict) -> None:
+        _, means = score(masks_for, data)
+        per_sequence.extend({"method": method, "fold": fold, "sequence": seq, "J": j, "F": f} for seq, (j, f) in means.items())
+
+    every = {s: data[s] for s in davis + args.toy_test}
+    record("classical (DIS + homography + Otsu)", None, classical_masks(catalog, every, radius))
+    record("empty mask", None, {s: [np.zeros(d.masks.shape[1:], bool)] * len(d) for s, d in every.items()})
+    for index, fold in enumerate(folds):
+        train = [data[s] for s in fold.train + TOY_TRAIN]
+        val = [data[s] for s in fold.validation + TOY_VALIDATION]
+        for name in args.variants:
+            label = f"{name}, fold {index} (test {', '.join(fold.test)})"
+            overrides = {**params, **common, **VARIANTS[name], **({"steps": args.steps} if args.steps else {})}
+            model, checkpoint, minutes = train_variant(label, overrides, train, val,
+                                                       args.minutes, radius)
+            print(f"  [{label}] {minutes:.1f} min, best step {checkpoint['best_step']}", flush=True)
+            if out_dir:
+                torch.save(checkpoint, out_dir / f"{file_stem(name)}_fold{index}.pt")
+            record(name, index, gmm_masks(model, {**{s: data[s] for s in fold.test}, **toys}, radius, None, options))
+            if out_dir:
+                pd.DataFrame(per_sequence).to_parquet(out_dir / "cv_per_sequence.parquet", index=False)
+    table = pd.DataFrame(per_sequence)
+    rows = []
+    for method, part in table.groupby("method", sort=False):
+        real, toy = part[part.sequence.isin(davis)], part[part.sequence.isin(args.toy_test)]
+        toy_by_model = toy.groupby("fold", dropna=False)[["J", "F"]].mean()  # one number per model
+        rows.append({"method": method, "DAVIS CV J": spread(real.J), "DAVIS CV F": spread(real.F),
+                     "DAVIS sequences": real.sequence.nunique(), "toy test J": spread(toy_by_model.J),
+                     "toy test F": spread(toy_by_model.F), "models": len(toy_by_model)})
+    print("\n" + pd.DataFrame(rows).to_string(index=False))
+    print("\nper sequence (J):\n" + table.pivot_table(index="sequence", columns="method", values="J", sort=False)
+          .to_string(float_format=lambda v: f"{v:.3f}"))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--catalog", default="catalogs/davis.yaml")
+    parser.add_argument("--catalog", nargs="+", default=["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"])
     parser.add_argument("--data-dir", required=True)
     parser.add_argument("--minutes", type=float, default=5.0, help="training cap per variant")
     parser.add_argument("--steps", type=int, default=None, help="override gmm.steps")
-    parser.add_argument("--toy-test", nargs="+", default=["toy_walker", "toy_crowd"])
+    parser.add_argument("--toy-test", nargs="+", default=list(MOVERS_TEST))
+    parser.add_argument("--folds", type=int, default=0, help="cross-validate over DAVIS in this many folds (0: fixed split)")
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="none: baselines (and --shipped) only")
     parser.add_argument("--shipped", default=None, help="also score this shipped checkpoint (.pt), with and without its refiner")
     parser.add_argument("--refiner-variants", nargs="*", default=[], choices=list(REFINER_VARIANTS),
@@ -117,8 +214,18 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    catalog = load_catalog([Path("catalog.yaml"), Path(args.catalog)], data_dir=Path(args.data_dir))
+    catalog = load_catalog([Path("catalog.yaml"), *map(Path, args.catalog)], data_dir=Path(args.data_dir))
     params = catalog.params_for(None)["gmm"]
+    common = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
+    out_dir = Path(args.out) if args.out else None
+    if out_dir:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    if args.folds:
+        unknown = [name for name in args.variants if name not in VARIANTS]
+        if unknown:
+            parser.error(f"unknown variants {unknown}; known: {list(VARIANTS)}")
+        cross_validate(args, catalog, params, common, out_dir)
+        return
     setup = GMMTrainingParams.from_params(params)
     train_names, val_names = list(setup.train_sequences), list(setup.val_sequences)
     leaked = set(args.toy_test) & set(train_names)
@@ -127,11 +234,6 @@ def main() -> None:
     real_val = [s for s in val_names if not data[s].synthetic]  # toy validation sequences only steer early stopping
     tests = {"DAVIS val": {s: data[s] for s in real_val}, "toy unseen": {s: data[s] for s in args.toy_test}}
     radius = setup.val_dilation_radius
-    out_dir = Path(args.out) if args.out else None
-    if out_dir:
-        out_dir.mkdir(parents=True, exist_ok=True)
-
-    common = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
     rows = []
 
     def report(method: str, masks_for: dict, extra: dict) -> None:
@@ -148,10 +250,7 @@ def main() -> None:
             pd.concat(tables).assign(method=method).to_parquet(out_dir / f"{file_stem(method)}.parquet", index=False)
 
     every = [s for split in tests.values() for s in split]
-    flows = {s: catalog.dataset("flow", s).load() for s in every}
-    report("classical (DIS + homography + Otsu)", {
-        s: [binarize(classical_motion_prob(np.asarray(flows[s]["residual"][i], np.float32)), radius) for i in range(len(data[s]))]
-        for s in every}, {})
+    report("classical (DIS + homography + Otsu)", classical_masks(catalog, {s: data[s] for s in every}, radius), {})
     report("empty mask", {s: [np.zeros(data[s].masks.shape[1:], bool)] * len(data[s]) for s in every}, {})
     if args.refiner_variants and not args.shipped:
         parser.error("--refiner-variants needs --shipped (the GMM they refine)")
@@ -178,26 +277,16 @@ def main() -> None:
                    {"train min": minutes, "best step": entry["best_step"]})
 
     for name in args.variants:
-        overrides = {**params, **common, **VARIANTS[name]}
-        if args.steps:
-            overrides["steps"] = args.steps
-        variant = GMMTrainingParams.from_params(overrides)
-        model_config = variant.model_config(int(data[train_names[0]].features.shape[-1]))
-        train_config = replace(variant.training, max_minutes=args.minutes)
-        strip = (lambda s: s) if model_config.cue_channels else (lambda s: replace(s, cue=None))
-        train = [strip(data[s]) for s in train_names]
-        val = [strip(data[s]) for s in val_names]
-        began = time.monotonic()
-        result = train_gmm(model_config, train_config, train, lambda m: evaluate_gmm(m, val, radius), {},
-                           log=lambda line: print(f"  [{name}] {line}", flush=True))
-        minutes = (time.monotonic() - began) / 60
-        model = load_gmm({**result.checkpoint}, name)
+        overrides = {**params, **common, **VARIANTS[name], **({"steps": args.steps} if args.steps else {})}
+        model, checkpoint, minutes = train_variant(name, overrides, [data[s] for s in train_names],
+                                                   [data[s] for s in val_names], args.minutes, radius)
         if out_dir:
-            torch.save(result.checkpoint, out_dir / f"{file_stem(name)}.pt")
+            torch.save(checkpoint, out_dir / f"{file_stem(name)}.pt")
+        strip = (lambda s: s) if model.config.cue_channels else (lambda s: replace(s, cue=None))
         tested = {s: strip(data[s]) for s in every}
         alpha = float(model.alpha.detach()) if model.config.use_enhancer else float("nan")
         report(name, gmm_masks(model, tested, radius),
-               {"train min": minutes, "best step": result.checkpoint["best_step"], "alpha": alpha})
+               {"train min": minutes, "best step": checkpoint["best_step"], "alpha": alpha})
 
     print("\n" + pd.DataFrame(rows).to_string(index=False, float_format=lambda v: f"{v:.3f}"))
 

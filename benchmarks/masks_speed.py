@@ -4,9 +4,10 @@ reference that re-projects all L queued frames for every frame, measured in the 
 
     nice -n 10 .venv/bin/python benchmarks/masks_speed.py [--frames 120] [--threads 1] [--repeats 3] [--model PATH]
 
-Rows: model only (cached stream / uncached reference), the full per-frame path of the stage
-(cached stream + bilinear upsampling to 224x294 + sigmoid + Otsu + dilation), and that path with
-the pixel refiner (the model's own, or a default-config one) at 224x294.
+Rows: model only (cached stream / uncached reference), the full per-frame path of the stage with its
+default ``masks:`` settings (cached stream + bilinear upsampling to 224x294 + sigmoid + Otsu +
+dilation), and that path with the pixel refiner (the model's own, or a default-config one) at
+224x294, kept within ``masks.refiner_reach`` of the GMM's own mask.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream  # noqa: E402
 from ggd_flow.motion.infer import load_gmm, load_refiner, predict_sequence  # noqa: E402
+from ggd_flow.motion.masks import MasksConfig  # noqa: E402
 from ggd_flow.motion.refine import MaskRefiner, RefinerConfig  # noqa: E402
 
 GRID = (16, 21)
@@ -50,10 +52,15 @@ def cached(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
 FRAME_HW = (GRID[0] * PATCH, GRID[1] * PATCH)
 
 
+STAGE_OPTIONS = MasksConfig().inference_options()
+"""The masks stage's defaults (queue padding, refiner reach: the GMM's own Otsu and a dilation more per frame)."""
+
+
 def full_path(model: GMM, features: torch.Tensor, cues: torch.Tensor, refiner: MaskRefiner | None = None,
               frames: np.ndarray | None = None, residuals: np.ndarray | None = None, flows: np.ndarray | None = None) -> None:
     for _ in predict_sequence(model, features.numpy(), None if cues is None else cues.numpy(), FRAME_HW,
-                              dilation_radius=2, refiner=refiner, frames=frames, residuals=residuals, flows=flows):
+                              dilation_radius=2, refiner=refiner, frames=frames, residuals=residuals, flows=flows,
+                              options=STAGE_OPTIONS):
         pass
 
 

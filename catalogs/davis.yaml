@@ -1,25 +1,33 @@
 # DAVIS 2016 (../shared/data/davis2016) + synthetic toy sequences for training the motion model.
 #   ggd-flow --catalog catalogs/davis.yaml run --stage gmm_train     # trains data/models/gmm/alike-n.pt
 # Split by sequence (docs/gmm.md): 10 DAVIS + 8 toy sequences train; 4 DAVIS + 1 toy validate
-# (early stopping; the DAVIS ones give the reported J). The default catalog's toy_walker / toy_crowd are never trained on: they
-# are the unseen toy test sequences.
+# (early stopping). The default catalog's toy_walker / toy_crowd are never trained on. The protocol
+# (validation / test, DAVIS cross-validation) is docs/gmm.md, "Protocol".
+#
+# Your own DAVIS: the dataset root is set once, on the `&davis_root` line of the first entry below
+# (every other entry refers to it with `*davis_root`); an absolute path, or relative to this file's folder.
+# It is the folder holding JPEGImages/480p/<sequence>/ and Annotations/480p/<sequence>/, from
+#   DAVIS 2016: https://davischallenge.org/davis2016/code.html ("DAVIS-data.zip", 480p), or
+#   DAVIS 2017: https://davischallenge.org/davis2017/code.html ("TrainVal", 480p; it holds these 14
+#               sequences too, with per-object palette masks, read as one moving foreground).
+# Copy this file to change the root without touching the repository; gmm_train says what to get when it is missing.
 extend: true
 
 sequences:
-  davis_bmx-trees:          {source: davis, path: ../../shared/data/davis2016, sequence: bmx-trees}
-  davis_breakdance:         {source: davis, path: ../../shared/data/davis2016, sequence: breakdance}
-  davis_camel:              {source: davis, path: ../../shared/data/davis2016, sequence: camel}
-  davis_car-shadow:         {source: davis, path: ../../shared/data/davis2016, sequence: car-shadow}
-  davis_cows:               {source: davis, path: ../../shared/data/davis2016, sequence: cows}
-  davis_drift-straight:     {source: davis, path: ../../shared/data/davis2016, sequence: drift-straight}
-  davis_horsejump-high:     {source: davis, path: ../../shared/data/davis2016, sequence: horsejump-high}
-  davis_motocross-jump:     {source: davis, path: ../../shared/data/davis2016, sequence: motocross-jump}
-  davis_paragliding-launch: {source: davis, path: ../../shared/data/davis2016, sequence: paragliding-launch}
-  davis_scooter-black:      {source: davis, path: ../../shared/data/davis2016, sequence: scooter-black}
-  davis_blackswan:          {source: davis, path: ../../shared/data/davis2016, sequence: blackswan}
-  davis_dog:                {source: davis, path: ../../shared/data/davis2016, sequence: dog}
-  davis_libby:              {source: davis, path: ../../shared/data/davis2016, sequence: libby}
-  davis_soapbox:            {source: davis, path: ../../shared/data/davis2016, sequence: soapbox}
+  davis_bmx-trees:          {source: davis, path: &davis_root ../../shared/data/davis2016, sequence: bmx-trees}
+  davis_breakdance:         {source: davis, path: *davis_root, sequence: breakdance}
+  davis_camel:              {source: davis, path: *davis_root, sequence: camel}
+  davis_car-shadow:         {source: davis, path: *davis_root, sequence: car-shadow}
+  davis_cows:               {source: davis, path: *davis_root, sequence: cows}
+  davis_drift-straight:     {source: davis, path: *davis_root, sequence: drift-straight}
+  davis_horsejump-high:     {source: davis, path: *davis_root, sequence: horsejump-high}
+  davis_motocross-jump:     {source: davis, path: *davis_root, sequence: motocross-jump}
+  davis_paragliding-launch: {source: davis, path: *davis_root, sequence: paragliding-launch}
+  davis_scooter-black:      {source: davis, path: *davis_root, sequence: scooter-black}
+  davis_blackswan:          {source: davis, path: *davis_root, sequence: blackswan}
+  davis_dog:                {source: davis, path: *davis_root, sequence: dog}
+  davis_libby:              {source: davis, path: *davis_root, sequence: libby}
+  davis_soapbox:            {source: davis, path: *davis_root, sequence: soapbox}
   toy_train_1: {source: toy, seed: 11, frames: 120, size: [240, 320], movers: 2}
   toy_train_2: {source: toy, seed: 12, frames: 120, size: [240, 320], movers: 3, speed: 1.5}
   toy_train_3: {source: toy, seed: 13, frames: 120, size: [240, 320], movers: 1, mover_speed: 0.6}

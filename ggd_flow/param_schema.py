@@ -3,7 +3,7 @@
 The engine checks the parameters of every step of a plan against this before the first step runs
 (and for ``--dry-run``), through the pipeline's ``check_parameters`` hook, so a bad value stops the
 run with one line naming the key, the value and what is allowed. Sections with a light typed
-config (``ingest``, ``masks``, ``tracking``, ``mapping``) are checked by that config class itself, so their rules
+config (``ingest``, ``masks``, ``tracking``, ``mapping``, ``depth``) are checked by that config class itself, so their rules
 are written once; the others are declared key by key here because their config classes import
 torch or OpenCV, which planning must not. ``tests/test_param_schema.py`` fails for a catalog key
 nobody declared.
@@ -18,8 +18,10 @@ validates every field and imports nothing heavy, one entry in :data:`SECTIONS`:
 from __future__ import annotations
 
 from ggd_flow.config import FLAG, TEXT, ConfigSection, ParameterSchema, list_of, number, one_of, or_null, whole_number
+from ggd_flow.depth.config import DepthConfig
 from ggd_flow.io.spec import IngestConfig
 from ggd_flow.mapping.config import MappingConfig
+from ggd_flow.metrics.lpips_weights import NETS as LPIPS_NETS
 from ggd_flow.metrics.trajectory import ALIGNMENTS
 from ggd_flow.motion.masks import MasksConfig
 from ggd_flow.tracking.config import FLOW_PRESETS, TrackingConfig
@@ -43,6 +45,7 @@ SECTIONS = {
     "masks": ConfigSection(MasksConfig, MasksConfig.from_params),
     "tracking": ConfigSection(TrackingConfig, TrackingConfig.from_params),
     "mapping": ConfigSection(MappingConfig, MappingConfig.from_params),
+    "depth": ConfigSection(DepthConfig, DepthConfig.from_params),
 }
 
 KEYS = {
@@ -119,6 +122,9 @@ KEYS = {
     "gmm.refiner_training.seed": SEED,
     "evaluate.align": one_of(*ALIGNMENTS),
     "evaluate.max_time_difference": number(above=0),
+    "evaluate.lpips": one_of(*LPIPS_NETS),
+    "evaluate.lpips_backbone": or_null(TEXT),
+    "evaluate.lpips_heads": or_null(TEXT),
     "report.strip_frames": whole_number(1),
     "report.viewer_points": whole_number(1),
     "report.ablation_dir": TEXT,

@@ -17,7 +17,7 @@ from ggd_flow.pipeline import DATASET_TYPES, check_sequence, set_threads
 
 __all__ = ["DATASET_TYPES", "STAGE_MODULES", "check_parameters", "check_sequence", "load_stages", "set_threads"]
 
-STAGE_MODULES = ("ingest", "features", "flow", "gmm_train", "masks", "mask_eval", "track", "map", "evaluate", "report")
+STAGE_MODULES = ("ingest", "features", "depth", "flow", "gmm_train", "masks", "mask_eval", "track", "map", "evaluate", "report")
 
 
 def load_stages() -> dict:

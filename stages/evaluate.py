@@ -12,8 +12,9 @@ Rendering (when the map stage wrote ``renders``): PSNR and SSIM of every frame's
 its static pixels (ggd_flow.metrics.rendering), per frame in ``07_eval/render/{seq}.parquet`` (``frame,
 keyframe, static_fraction, psnr_static_db, ssim_static``) and their means over all frames here (over frames
 whose static region is not empty). Static = not under the ground-truth mask where the sequence has one, else
-not under the GMM mask; ``render_mask_source`` says which. ``lpips_static`` is NaN and ``note`` says why:
-LPIPS needs pretrained backbone weights that cannot be downloaded here.
+not under the GMM mask; ``render_mask_source`` says which. ``lpips_static`` is LPIPS on the same static pixels
+(ggd_flow.metrics.lpips, network ``evaluate.lpips``) when its weight files are there
+(ggd_flow.metrics.lpips_weights); otherwise it is NaN and ``note`` says which file is missing and where to get it.
 """
 
 from __future__ import annotations
@@ -25,8 +26,32 @@ COLUMNS = (
     "frames", "keyframes", "path_length_m", "ate_rmse_percent_of_path", "track_wall_s", "track_peak_rss_mb",
     "psnr_static_db", "ssim_static", "lpips_static", "render_mask_source", "render_frames", "map_wall_s", "map_peak_rss_mb", "note",
 )
-RENDER_COLUMNS = ("frame", "keyframe", "static_fraction", "psnr_static_db", "ssim_static")
-LPIPS_NOTE = "LPIPS unavailable (needs pretrained backbone weights)"
+RENDER_COLUMNS = ("frame", "keyframe", "static_fraction", "psnr_static_db", "ssim_static", "lpips_static")
+LPIPS_OFF_NOTE = "LPIPS off (evaluate.lpips: none)"
+
+
+def lpips_files(ctx: StepContext):
+    """The LPIPS weight files the parameters point at (None for ``evaluate.lpips: none``)."""
+    from ggd_flow.metrics.lpips_weights import lpips_files as find
+
+    return find(ctx.param("evaluate.lpips"), ctx.param("evaluate.lpips_backbone"), ctx.param("evaluate.lpips_heads"))
+
+
+def lpips_note(ctx: StepContext) -> str:
+    """What the row's note says about LPIPS: '' when it is computed, else why not."""
+    files = lpips_files(ctx)
+    return LPIPS_OFF_NOTE if files is None else files.missing_reason()
+
+
+def join_notes(*parts: str) -> str:
+    """The row's note: its non-empty parts joined by '; '."""
+    return "; ".join(part for part in parts if part)
+
+
+def weight_files(ctx: StepContext) -> list:
+    """LPIPS's weight files that exist: evaluate reruns when they appear, change or go."""
+    files = lpips_files(ctx)
+    return [] if files is None else files.existing()
 
 
 def mask_inputs(ctx: StepContext) -> list[InputRef]:
@@ -79,7 +104,7 @@ def run(ctx: StepContext) -> dict:
     rendered = row["render_mask_source"] != ""  # set exactly when there were renders to score
     if rendered:
         counts["psnr_static_db"] = round(row["psnr_static_db"], 2)
-    row["note"] = "; ".join(part for part in (row["note"], LPIPS_NOTE if rendered else "no renders") if part)
+    row["note"] = join_notes(row["note"], lpips_note(ctx) if rendered else "no renders")
     ctx.save("metrics", pd.DataFrame([row], columns=list(COLUMNS)))
     return counts
 
@@ -107,28 +132,57 @@ def rendering_row(ctx: StepContext) -> dict:
                              f"run: ggd-flow run --stage masks --seq {ctx.seq}")
     dynamic = ctx.load("gt_masks") if source == "gt" else ctx.load("masks")["mask"]
     keyframes = set(ctx.load("keyframes")["index"].tolist())
+    lpips = load_lpips(ctx)
     rows = []
     for frame in ctx.progress(range(frames.shape[0]), total=frames.shape[0]):
         static = ~np.asarray(dynamic[frame], bool)
-        psnr, ssim = static_psnr_ssim(np.asarray(renders[frame]), np.asarray(frames[frame]), static)
-        rows.append((frame, frame in keyframes, float(static.mean()), psnr, ssim))
+        render, image = np.asarray(renders[frame]), np.asarray(frames[frame])
+        psnr, ssim = static_psnr_ssim(render, image, static)
+        perceptual = static_lpips(lpips, render, image, static) if lpips is not None else nan
+        rows.append((frame, frame in keyframes, float(static.mean()), psnr, ssim, perceptual))
     table = pd.DataFrame(rows, columns=list(RENDER_COLUMNS))
     ctx.save("render_metrics", table)
     scored = table[np.isfinite(table["psnr_static_db"])]
     row.update({"psnr_static_db": float(scored["psnr_static_db"].mean()), "ssim_static": float(scored["ssim_static"].mean()),
-                "render_mask_source": source, "render_frames": int(len(scored))})
+                "lpips_static": float(scored["lpips_static"].mean()), "render_mask_source": source, "render_frames": int(len(scored))})
     return row
+
+
+def load_lpips(ctx: StepContext):
+    """The LPIPS network when its weight files are there, else None (the note says why)."""
+    import torch
+
+    from ggd_flow.metrics.lpips import build_lpips
+
+    files = lpips_files(ctx)
+    if files is None or not files.available():
+        return None
+    where = f"{files.backbone} and {files.heads}"
+    return build_lpips(files.net, torch.load(files.backbone, map_location="cpu", weights_only=True),
+                       torch.load(files.heads, map_location="cpu", weights_only=True), where=where)
+
+
+def static_lpips(lpips, render, image, static) -> float:
+    """LPIPS of one render ([H, W, 3] uint8) against its frame on the static pixels ([H, W] bool)."""
+    import torch
+
+    def as_batch(pixels) -> torch.Tensor:  # [1, 3, H, W] in [0, 1]
+        return torch.from_numpy(pixels).permute(2, 0, 1)[None].float() / 255.0
+
+    with torch.inference_mode():
+        return float(lpips(as_batch(render), as_batch(image), torch.from_numpy(static)[None, None])[0])
 
 
 STAGE = Stage(
     name="evaluate",
-    version="2",
+    version="3",
     inputs=("frames_index", "trajectory", "keyframes"),
     optional_inputs=("gt_poses", "frames", "renders", "gt_masks"),
     extra_inputs=mask_inputs,
     outputs=("metrics", "render_metrics"),
     optional_outputs=("render_metrics",),
     params=("evaluate", "mapping.masks"),
+    source_files=weight_files,
     run=run,
     description="per-sequence ATE of the tracked trajectory and PSNR / SSIM of the renders on static regions",
 )

@@ -22,6 +22,28 @@ def training_inputs(ctx: StepContext) -> list[InputRef]:
     return [InputRef(name, seq) for seq in train + val for name in training_datasets(ctx.param("gmm.refine"))]
 
 
+def check_inputs(ctx: StepContext) -> list[str]:
+    """Before the plan runs: the DAVIS data the split names must be on disk (one message saying
+    what to get and where to set it, rather than one per sequence and frame)."""
+    from pathlib import Path
+
+    from ggd_flow.io.davis import DAVIS_QUALITY
+    from ggd_flow.motion.training_data import check_split, missing_davis_message
+
+    train, val = check_split(ctx.param("gmm.train_sequences"), ctx.param("gmm.val_sequences"), ctx.catalog.sequences)
+    missing, files = {}, []
+    for seq in train + val:
+        entry = ctx.catalog.sequences[seq]
+        if entry.get("source") != "davis":
+            continue
+        folder = Path(entry["path"]) / "JPEGImages" / DAVIS_QUALITY / str(entry["sequence"])
+        if not folder.is_dir():
+            missing[seq] = str(folder)
+            files.append(str(ctx.catalog.sequence_files.get(seq)))
+    message = missing_davis_message(missing, files[0] if files else "")
+    return [message] if message else []
+
+
 def run(ctx: StepContext) -> dict:
     from ggd_flow.motion.fit import ResumeFile, fit_motion_model
     from ggd_flow.motion.training_config import GMMTrainingParams
@@ -56,6 +78,7 @@ STAGE = Stage(
     outputs=("gmm_model",),
     params=("gmm", "features.backbone"),
     extra_inputs=training_inputs,
+    check_inputs=check_inputs,
     on_demand=True,
     run=run,
     description="train the motion model (GMM) on gmm.train_sequences, early-stopped on gmm.val_sequences",

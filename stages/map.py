@@ -12,12 +12,14 @@ Writes, per sequence, under ``06_map/{seq}/``:
 from __future__ import annotations
 
 from ggd_flow.engine.stage import InputRef, Stage, StepContext
-from stages.track import external_depth_files
+from stages.track import external_depth_files, network_depth_inputs
 
 
 def conditional_inputs(ctx: StepContext) -> list[InputRef]:
-    """The masks stage is an input only when mapping uses its masks, the features only for the uncertainty MLP."""
+    """The masks stage is an input only when mapping uses its masks, the features only for the uncertainty MLP, the
+    depth stage only for a network prior as D_est."""
     refs = [InputRef("masks", ctx.seq)] if ctx.param("mapping.masks") == "gmm" else []
+    refs += network_depth_inputs(ctx) if ctx.param("mapping.depth") == "prior" else []
     return refs + ([InputRef("features", ctx.seq)] if ctx.param("mapping.uncertainty") else [])
 
 
@@ -26,13 +28,14 @@ def run(ctx: StepContext) -> dict:
     import pandas as pd
     import torch
 
+    from ggd_flow.depth.alignment import aligned_depth
     from ggd_flow.errors import CatalogError, InputDataError
     from ggd_flow.geometry import intrinsics_from_attrs
     from ggd_flow.mapping.config import MappingConfig
     from ggd_flow.mapping.inputs import dynamic_mask_source, upsample_keyframe_depth
     from ggd_flow.mapping.mapper import LOG_COLUMNS, KeyframeView, Mapper
     from ggd_flow.tracking.config import TrackingConfig
-    from ggd_flow.tracking.inputs import prior_depth_frames
+    from ggd_flow.tracking.inputs import prior_depth_frames, relative_prior
     from ggd_flow.zarr_arrays import create_zarr_array
 
     config = MappingConfig.from_params(dict(ctx.param("mapping")))
@@ -55,10 +58,19 @@ def run(ctx: StepContext) -> dict:
     if config.depth == "prior":
         if tracking.depth_prior == "none":
             raise CatalogError("mapping.depth is prior but tracking.depth_prior is none; set tracking.depth_prior or use mapping.depth: tracked")
+        network = ctx.load("depth") if tracking.depth_prior == "network" else None
         priors = prior_depth_frames(tracking, ctx.seq, (count, height, width), ctx.load("gt_depth") if ctx.has_input("gt_depth") else None,
-                                    index["source_file"].tolist())
+                                    index["source_file"].tolist(), network)
         wanted = set(keyframe_frames.tolist())
         prior_depth = {frame: depth for frame, depth in enumerate(priors) if frame in wanted}
+        if relative_prior(tracking, network):  # the tracker's final scale and shift of each keyframe
+            affine = keyframe_depth.attrs.get("relative_prior_affine")
+            if affine is None or len(affine) != len(keyframe_frames):
+                raise InputDataError(f"{ctx.input_path('keyframe_depth')} has no scale and shift per keyframe for the relative "
+                                     "depth prior; re-run track")
+            # A keyframe whose fit never succeeded (null) has no prior depth: nothing known, as a hole in a metric prior.
+            prior_depth = {frame: aligned_depth(prior_depth[frame], *affine[number]) if affine[number] is not None
+                           else np.zeros_like(prior_depth[frame]) for number, frame in enumerate(keyframe_frames)}
     dynamic = dynamic_mask_source(config, ctx.seq, (count, height, width), ctx.load("masks") if config.masks == "gmm" else None,
                                   ctx.load("gt_masks") if ctx.has_input("gt_masks") else None)
 

@@ -5,7 +5,8 @@ on frames <= t only. Writes ``04_masks/{seq}.zarr``: ``prob`` ``[N, H, W]`` floa
 upsampling of the patch logits, the model's pixel refiner if it has one (with its memory input:
 its own output of frame t-1 moved by the flow of frame t), sigmoid) and ``mask``
 ``[N, H, W]`` bool (Otsu per frame, empty when nothing moves, disk dilation of radius
-``masks.dilation_radius``), at the size and in the order of ``frames.zarr``.
+``masks.dilation_radius``, kept within ``masks.refiner_reach`` of the GMM's own mask), at the size
+and in the order of ``frames.zarr``. ``masks.queue_padding`` says what the queue holds before frame 0.
 
 ``masks.model: shipped`` uses ``ggd_flow/motion/weights/gmm_<backbone>.pt``, whose content is in the
 fingerprint, so retraining the shipped model re-runs the stage.
@@ -54,7 +55,8 @@ def run(ctx: StepContext) -> dict:
     features = ctx.load("features")  # [N, H', W', C] float16, lazy
     model, refiner = load_for_features(checkpoint, str(source), dict(features.attrs), int(features.shape[-1]))
     predictions = predict_stored_sequence(model, refiner, frames, features, ctx.load("flow"), config.dilation_radius,
-                                          str(ctx.input_path("features")), str(ctx.input_path("frames")))
+                                          str(ctx.input_path("features")), str(ctx.input_path("frames")),
+                                          config.inference_options())
     count, height, width = frames.shape[:3]
     path = ctx.output_path("masks")
     # float32, not float16: dask and xarray sum a float16 array in float16, whose sums overflow (a mean of nan or inf).
@@ -77,7 +79,7 @@ def run(ctx: StepContext) -> dict:
 
 STAGE = Stage(
     name="masks",
-    version="2",
+    version="3",
     inputs=("frames", "features", "flow"),
     outputs=("masks",),
     params=("masks", "features.backbone"),

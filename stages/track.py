@@ -5,7 +5,8 @@ Writes, per sequence, under ``05_tracking/{seq}/``:
 * ``trajectory.txt``: TUM format, one camera-to-world pose per frame of ``frames.zarr``;
 * ``keyframes.parquet``: ``keyframe, index, timestamp, tx ty tz qx qy qz qw, mean_residual_px``;
 * ``keyframe_depth.zarr``: ``inverse_depth`` and ``confidence`` ``[K, Hg, Wg]`` float32 on the solver's
-  grid, ``grid_pixels`` ``[Hg, Wg, 2]``; attrs grid stride, intrinsics, scale (metric or normalised);
+  grid, ``grid_pixels`` ``[Hg, Wg, 2]``; attrs grid stride, intrinsics, scale (metric or normalised), and with a
+  relative network prior ``relative_prior_affine`` (the (scale, shift) per keyframe mapping it to inverse depth);
 * ``optimisation_log.parquet``: one row per Gauss-Newton iteration (phase, keyframes, cost, edges, time).
 """
 
@@ -17,6 +18,16 @@ from ggd_flow.engine.stage import InputRef, Stage, StepContext
 def mask_inputs(ctx: StepContext) -> list[InputRef]:
     """The masks stage is an input only when tracking uses its masks."""
     return [InputRef("masks", ctx.seq)] if ctx.param("tracking.masks") == "gmm" else []
+
+
+def network_depth_inputs(ctx: StepContext) -> list[InputRef]:
+    """The depth stage (on demand) is an input only with ``tracking.depth_prior: network``."""
+    return [InputRef("depth", ctx.seq)] if ctx.param("tracking.depth_prior") == "network" else []
+
+
+def conditional_inputs(ctx: StepContext) -> list[InputRef]:
+    """What tracking reads depending on its settings: the motion masks, the depth stage's prior."""
+    return mask_inputs(ctx) + network_depth_inputs(ctx)
 
 
 def external_depth_files(ctx: StepContext) -> list:
@@ -39,7 +50,7 @@ def run(ctx: StepContext) -> dict:
     from ggd_flow.geometry import intrinsics_from_attrs, intrinsics_to_attrs
     from ggd_flow.io.poses import pose_columns
     from ggd_flow.tracking.config import TrackingConfig
-    from ggd_flow.tracking.inputs import prior_depth_frames, static_weight_frames
+    from ggd_flow.tracking.inputs import prior_depth_frames, relative_prior, static_weight_frames
     from ggd_flow.tracking.tracker import track_sequence
     from ggd_flow.zarr_arrays import create_zarr_array
 
@@ -58,9 +69,12 @@ def run(ctx: StepContext) -> dict:
 
     statics = static_weight_frames(config, ctx.seq, (count, height, width), sources("masks") if config.masks == "gmm" else None,
                                    sources("gt_masks"))
-    priors = prior_depth_frames(config, ctx.seq, (count, height, width), sources("gt_depth"), index["source_file"].tolist())
+    network = sources("depth") if config.depth_prior == "network" else None
+    priors = prior_depth_frames(config, ctx.seq, (count, height, width), sources("gt_depth"), index["source_file"].tolist(),
+                                network)
     result = track_sequence(
-        config, (frames[i] for i in ctx.progress(range(count), total=count)), statics, intrinsics, (height, width), priors
+        config, (frames[i] for i in ctx.progress(range(count), total=count)), statics, intrinsics, (height, width), priors,
+        relative_prior=relative_prior(config, network),
     )
 
     ctx.save("trajectory", (index["timestamp"].to_numpy(), result.poses))
@@ -78,6 +92,9 @@ def run(ctx: StepContext) -> dict:
         "scale": "metric (metres, from the depth prior)" if result.metric_scale else "normalised (mean inverse depth 1 over the first keyframes)",
         "keyframe_frames": result.keyframe_frames.tolist(),
     }
+    if result.prior_affine is not None:
+        # Mapping's D_est uses the same alignment; null for a keyframe whose fit never succeeded (JSON has no NaN).
+        attrs["relative_prior_affine"] = [row if np.isfinite(row).all() else None for row in result.prior_affine.tolist()]
     grid = ("keyframe", "grid_row", "grid_col")
     create_zarr_array(depth_path, "inverse_depth", (len(result.keyframe_frames), rows, cols), "float32",
                       {"units": "1 / depth in the trajectory's units"}, dimension_names=grid)[:] = result.keyframe_inverse_depth
@@ -102,7 +119,7 @@ STAGE = Stage(
     version="1",
     inputs=("frames", "frames_index"),
     optional_inputs=("gt_masks", "gt_depth"),
-    extra_inputs=mask_inputs,
+    extra_inputs=conditional_inputs,
     source_files=external_depth_files,
     outputs=("trajectory", "keyframes", "keyframe_depth", "tracking_log"),
     params=("tracking",),

@@ -19,8 +19,11 @@ from ggd_flow.engine.stage import Stage
 from ggd_flow.errors import CatalogError
 from ggd_flow.geometry import pose_to_tum, quat_to_rotation
 from ggd_flow.metrics.rendering import static_psnr_ssim
+from ggd_flow.metrics.lpips_weights import lpips_files
 from ggd_flow.metrics.trajectory import evaluate_trajectory, path_length
 from stages import evaluate
+
+DEFAULT_LPIPS_NOTE = lpips_files("alex", None, None).missing_reason()  # the catalog's default LPIPS on this machine
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAMES, KEYFRAME_EVERY = 60, 5
@@ -124,7 +127,7 @@ def test_row_with_ground_truth(tmp_path):
     row = metrics(pipeline, WITH_GT)
     gt_times, gt_poses = ground_truth()
     expected = evaluate_trajectory((gt_times, gt_poses), pipeline.catalog.dataset("trajectory", WITH_GT).load(), "sim3")
-    assert row["seq"] == WITH_GT and row["align"] == "sim3" and row["note"] == evaluate.LPIPS_NOTE
+    assert row["seq"] == WITH_GT and row["align"] == "sim3" and row["note"] == evaluate.join_notes(DEFAULT_LPIPS_NOTE)
     assert row["pairs"] == FRAMES // KEYFRAME_EVERY and row["frames"] == FRAMES and row["keyframes"] == FRAMES // KEYFRAME_EVERY
     for stat in ("rmse", "std", "mean", "median", "max"):
         assert row[f"ate_{stat}_cm"] == pytest.approx(100.0 * expected[stat], rel=1e-9)
@@ -141,7 +144,7 @@ def test_row_without_ground_truth(tmp_path):
     pipeline = make_pipeline(tmp_path)
     run(pipeline, stage="evaluate", seqs=["toy_crowd"])
     row = metrics(pipeline, "toy_crowd")
-    assert row["note"] == f"no ground truth; {evaluate.LPIPS_NOTE}" and row["pairs"] == 0
+    assert row["note"] == evaluate.join_notes("no ground truth", DEFAULT_LPIPS_NOTE) and row["pairs"] == 0
     for column in ("ate_rmse_cm", "ate_std_cm", "ate_mean_cm", "ate_median_cm", "ate_max_cm", "scale", "path_length_m", "ate_rmse_percent_of_path"):
         assert math.isnan(row[column]), column
     assert row["frames"] == FRAMES and row["keyframes"] == FRAMES // KEYFRAME_EVERY

@@ -94,6 +94,7 @@ def test_masks_artifact_matches_frames(trained):
     attrs = dict(masks.attrs)
     assert attrs["queue_length"] == 3 and attrs["model"] == "trained" and len(attrs["model_sha256"]) == 64
     assert attrs["dilation_radius"] == 2 and attrs["causal"] is True and attrs["pixel_refiner"] is True
+    assert attrs["queue_padding"] == "first" and attrs["refiner_reach"] == 7  # the catalog's start-of-sequence settings
     assert attrs["threshold_rule"] == describe_rule()  # derived from the post-processing constants
 
 
@@ -184,6 +185,7 @@ def test_refiner_with_memory_trains_and_the_stage_streams_it_the_flow(trained, t
     """gmm.refiner.use_previous: the stage feeds the refiner frames, residual and flow frame by frame,
     exactly as the library's predict_sequence does on the same arrays."""
     from ggd_flow.motion.infer import load_gmm, load_refiner, predict_sequence
+    from ggd_flow.motion.masks import MasksConfig
 
     data_dir = tmp_path / "data"
     shutil.copytree(trained, data_dir)
@@ -208,7 +210,8 @@ def test_refiner_with_memory_trains_and_the_stage_streams_it_the_flow(trained, t
 
     def library(flows: np.ndarray) -> np.ndarray:
         return np.stack([p.prob for p in predict_sequence(model, features, flow["cue"][:], frames.shape[1:3], 2,
-                                                          refiner, frames, flow["residual"][:], flows)])
+                                                          refiner, frames, flow["residual"][:], flows,
+                                                          options=MasksConfig().inference_options())])
 
     expected = library(flow["flow"][:])
     assert np.allclose(masks["prob"][:].astype(np.float32), expected, atol=1e-3)  # float16 storage

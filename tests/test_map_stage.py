@@ -9,10 +9,12 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 import zarr
 
@@ -22,7 +24,11 @@ from ggd_flow.engine.runner import Pipeline, StepFailed
 from ggd_flow.errors import CatalogError
 from ggd_flow.mapping.mapper import LOG_COLUMNS
 from ggd_flow.mapping.ply import PLY_PROPERTIES, read_gaussian_ply
+from ggd_flow.metrics.lpips_weights import lpips_files
 from stages import evaluate
+
+sys.path.insert(0, str(Path(__file__).parent / "data"))
+from make_lpips_reference import rule_weights  # noqa: E402  (the LPIPS fixture's weight rule)
 
 ROOT = Path(__file__).resolve().parents[1]
 SEQ = "tiny_map"
@@ -96,7 +102,8 @@ def test_evaluate_scores_the_renders_on_static_pixels(mapped):
     row = load(mapped, "metrics").iloc[0]
     assert row["render_mask_source"] == "gt" and row["render_frames"] == FRAMES
     assert row["psnr_static_db"] > 20.0 and 0.5 < row["ssim_static"] <= 1.0
-    assert math.isnan(row["lpips_static"]) and evaluate.LPIPS_NOTE in row["note"]
+    if not lpips_files("alex", None, None).available():  # the catalog's default LPIPS, on this machine
+        assert math.isnan(row["lpips_static"]) and lpips_files("alex", None, None).missing_reason() in row["note"]
     assert math.isfinite(row["map_wall_s"]) and row["map_wall_s"] > 0
     per_frame = load(mapped, "render_metrics")
     assert len(per_frame) == FRAMES and per_frame["keyframe"].sum() == len(load(mapped, "keyframes"))
@@ -109,6 +116,27 @@ def test_second_run_is_a_noop_and_mapping_params_rerun_map_and_evaluate(mapped):
     plan, _ = make_pipeline(data_dir, OVERRIDES + ["mapping.lambda_ssim=0.5"]).plan(stage="evaluate", seqs=[SEQ])
     assert [step.key for step in plan] == [("map", SEQ), ("evaluate", SEQ)]
     assert "parameters changed: mapping.lambda_ssim" in plan[0].reasons
+
+
+def test_lpips_with_weights_the_user_brings(mapped, tmp_path):
+    fixture = torch.load(ROOT / "tests" / "data" / "lpips_reference.pt", weights_only=True)
+    backbone, heads = rule_weights(fixture["nets"]["alex"]["keys"])
+    torch.save(backbone, tmp_path / "alexnet.pth")
+    torch.save(heads, tmp_path / "alex_heads.pth")
+    data_dir = tmp_path / "data"
+    shutil.copytree(mapped.catalog.data_dir, data_dir)
+    weights = [f"evaluate.lpips_backbone={tmp_path / 'alexnet.pth'}", f"evaluate.lpips_heads={tmp_path / 'alex_heads.pth'}"]
+    pipeline = make_pipeline(data_dir, OVERRIDES + weights)
+    assert run(pipeline, stage="evaluate", seqs=[SEQ]) == [("evaluate", SEQ)]  # nothing upstream reruns
+    row, per_frame = load(pipeline, "metrics").iloc[0], load(pipeline, "render_metrics")
+    assert "LPIPS" not in row["note"] and np.isfinite(per_frame["lpips_static"]).all()
+    assert row["lpips_static"] == pytest.approx(per_frame["lpips_static"].mean()) and row["lpips_static"] > 0
+    torch.save({**backbone, "features.0.weight": torch.zeros(1)}, tmp_path / "alexnet.pth")  # a changed file reruns evaluate
+    with pytest.raises(StepFailed, match="features.0.weight is"):
+        run(make_pipeline(data_dir, OVERRIDES + weights), stage="evaluate", seqs=[SEQ])
+    off = make_pipeline(data_dir, OVERRIDES + ["evaluate.lpips=none"])
+    assert run(off, stage="evaluate", seqs=[SEQ]) == [("evaluate", SEQ)]
+    assert evaluate.LPIPS_OFF_NOTE in load(off, "metrics").iloc[0]["note"]
 
 
 def test_ablation_switches_run(mapped, tmp_path):

@@ -126,3 +126,21 @@ def test_keyframe_of_the_wrong_size_is_refused():
     keyframe = view(0, 0.0)
     with pytest.raises(AssertionError, match="keyframe rgb"):
         mapper.add_keyframe(dataclasses.replace(keyframe, rgb=keyframe.rgb[:-1]))
+
+
+@pytest.mark.parametrize("placeholder", [False, True])
+def test_fill_gives_way_to_the_real_surface_once_seen(placeholder):
+    config = dataclasses.replace(FAST, iterations_per_keyframe=0, final_iterations=0, fill_placeholder=placeholder)
+    mapper = Mapper(config, K, (H, W), feature_channels=8)
+    mapper.add_keyframe(view(0, 0.0))  # the mover hides columns 4-9: filled from its static neighbours
+    fills = int(mapper.is_fill.sum())
+    assert fills > 0 and len(mapper.is_fill) == len(mapper.gaussians)
+    mapper.add_keyframe(view(1, 0.0, mover=False))  # same pose, the mover gone: the plane behind it is seen
+    assert len(mapper.is_fill) == len(mapper.gaussians)
+    real = mapper.gaussians.means[~mapper.is_fill]
+    column, row = (real[:, 0] / PLANE_Z * FOCAL + K[0, 2]).round(), (real[:, 1] / PLANE_Z * FOCAL + K[1, 2]).round()
+    behind_the_mover = (column >= 4) & (column <= 9) & (row >= 8) & (row <= 15)
+    if placeholder:  # the fill no longer counts as observed: real Gaussians replace it
+        assert int(mapper.is_fill.sum()) < fills and int(behind_the_mover.sum()) > 0
+    else:  # the paper's fill stays and blocks insertion there
+        assert int(mapper.is_fill.sum()) == fills and int(behind_the_mover.sum()) == 0

@@ -12,6 +12,7 @@ from ggd_flow.engine.runner import Pipeline
 CONTRACT = {
     "ingest": {"frames": "02_frames/s/frames.zarr", "frames_index": "02_frames/s/frames.parquet", "gt_poses": "02_frames/s/gt_poses.parquet"},
     "features": {"features": "03_features/s.zarr"},
+    "depth": {"depth": "03_depth/s.zarr"},
     "gmm_train": {"gmm_model": "models/gmm/alike-n.pt"},
     "masks": {"masks": "04_masks/s.zarr"},
     "track": {"trajectory": "05_tracking/s/trajectory.txt"},
@@ -22,7 +23,7 @@ CONTRACT = {
 def test_stage_names_and_artifact_locations(tmp_path):
     catalog = load_catalog([ROOT / "catalog.yaml"], data_dir=tmp_path)
     pipeline = Pipeline(catalog)
-    assert list(pipeline.stages)[:5] == ["ingest", "features", "flow", "gmm_train", "masks"]
+    assert list(pipeline.stages)[:6] == ["ingest", "features", "depth", "flow", "gmm_train", "masks"]
     for stage, outputs in CONTRACT.items():
         for dataset, path in outputs.items():
             assert pipeline.producers[dataset] == stage

@@ -22,8 +22,11 @@ from ggd_flow.engine.runner import Pipeline, StepFailed
 from ggd_flow.errors import CatalogError, GGDError
 from ggd_flow.geometry import pose_from_tum
 from ggd_flow.io.toy_writer import write_toy_sequence
+from ggd_flow.metrics.lpips_weights import lpips_files
 from ggd_flow.toy import ToyConfig
 from stages import evaluate
+
+DEFAULT_LPIPS_NOTE = lpips_files("alex", None, None).missing_reason()  # the catalog's default LPIPS on this machine
 
 ROOT = Path(__file__).resolve().parents[1]
 SEQ = "tiny_toy"
@@ -128,7 +131,7 @@ def test_evaluate_reports_a_finite_small_ate(tracked):
     table = load(tracked, "metrics")
     assert len(table) == 1
     row = table.iloc[0]
-    assert row["seq"] == SEQ and row["note"] == evaluate.LPIPS_NOTE and row["pairs"] == FRAMES and row["frames"] == FRAMES
+    assert row["seq"] == SEQ and row["note"] == evaluate.join_notes(DEFAULT_LPIPS_NOTE) and row["pairs"] == FRAMES and row["frames"] == FRAMES
     assert math.isfinite(row["ate_rmse_cm"]) and math.isfinite(row["scale"])
     assert row["ate_rmse_percent_of_path"] < 10.0
     assert math.isfinite(row["track_wall_s"]) and row["track_wall_s"] > 0

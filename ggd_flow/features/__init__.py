@@ -6,13 +6,32 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from torch import nn
 
 
-def load_state_dict_strict(model: "nn.Module", state_dict: dict, source: str) -> None:
+def read_state_dict(path: "Path", name: str) -> dict:
+    """The state dict stored in checkpoint ``path`` of network ``name``, read on the CPU without unpickling code;
+    an :class:`~ggd_flow.errors.InputDataError` naming the file when it is unreadable or holds something else."""
+    import torch
+
+    from ggd_flow.errors import InputDataError
+
+    try:
+        state_dict = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for a corrupt or non-checkpoint file
+        raise InputDataError(f"cannot read the {name} checkpoint {path} ({error}); replace the file") from error
+    if not isinstance(state_dict, dict):
+        raise InputDataError(f"{path} holds a {type(state_dict).__name__}, not a state_dict; use the official {name} checkpoint")
+    return state_dict
+
+
+def load_state_dict_strict(model: "nn.Module", state_dict: dict, source: str, setting: str = "features.backbone") -> None:
     """Load ``state_dict`` into ``model`` with ``strict=True`` semantics, raising an
     :class:`~ggd_flow.errors.InputDataError` that lists every missing, unexpected and mis-shaped key
-    (torch's own error stops at the first size mismatch and does not say what to do)."""
+    (torch's own error stops at the first size mismatch and does not say what to do); ``setting`` names the
+    parameters that choose the architecture, for the message."""
     from ggd_flow.errors import InputDataError
 
     expected = model.state_dict()
@@ -32,6 +51,6 @@ def load_state_dict_strict(model: "nn.Module", state_dict: dict, source: str) ->
         raise InputDataError(
             f"checkpoint {source} does not fit the {type(model).__name__} it was loaded for: "
             + "; ".join(problems)
-            + ". Check that the file is the official checkpoint of the configured backbone (features.backbone)."
+            + f". Check that the file is the official checkpoint of the configured network ({setting})."
         )
     model.load_state_dict(state_dict, strict=True)

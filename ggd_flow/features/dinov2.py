@@ -198,19 +198,31 @@ class DinoVisionTransformer(nn.Module):
     def normed_tokens(self, images: torch.Tensor) -> torch.Tensor:
         """All tokens after the last block and the final norm: ``[B, 1 + R + h * w, D]``
         (class token, R register tokens, then patches in row-major order)."""
+        return self.intermediate_tokens(images, (self.config.depth - 1,))[0]
+
+    def intermediate_tokens(self, images: torch.Tensor, layers: tuple[int, ...]) -> list[torch.Tensor]:  # [B, 3, H, W] -> [B, T, D] each
+        """The tokens after each block of ``layers`` (0-based, increasing), each through the final
+        norm as the official ``get_intermediate_layers(..., norm=True)`` does: one ``[B, 1 + R + h * w, D]``
+        per layer, laid out as :meth:`normed_tokens`. Blocks after the last one asked for do not run."""
         batch, channels, height, width = images.shape
         patch = self.config.patch_size
         assert channels == 3 and height % patch == 0 and width % patch == 0, (
             f"images must be [B, 3, H, W] with H, W multiples of {patch}, got {tuple(images.shape)}"
+        )
+        assert list(layers) == sorted(set(layers)) and 0 <= layers[0] and layers[-1] < len(self.blocks), (
+            f"layers must be increasing block indices below {len(self.blocks)}, got {layers}"
         )
         tokens = torch.cat([self.cls_token.expand(batch, -1, -1), self.patch_embed(images)], dim=1)
         tokens = tokens + self.position_embedding((height // patch, width // patch))
         if self.register_tokens is not None:
             # Registers carry no position embedding: they go in after it is added.
             tokens = torch.cat([tokens[:, :1], self.register_tokens.expand(batch, -1, -1), tokens[:, 1:]], dim=1)
-        for block in self.blocks:
+        outputs = []
+        for index, block in enumerate(self.blocks[: layers[-1] + 1]):
             tokens = block(tokens)
-        return self.norm(tokens)
+            if index in layers:
+                outputs.append(self.norm(tokens))
+        return outputs
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """``images [B, 3, H, W]`` (ImageNet-normalised RGB) -> normed patch tokens ``[B, D, H/p, W/p]``."""

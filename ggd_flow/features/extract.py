@@ -28,6 +28,7 @@ import torch.nn.functional as F
 
 from ggd_flow.config import config_from_dict
 from ggd_flow.errors import CatalogError, InputDataError
+from ggd_flow.features import read_state_dict
 from ggd_flow.features.alike import ALIKE_CHANNELS, build_alike
 from ggd_flow.features.dinov2 import DINOV2_MODELS, IMAGENET_MEAN, IMAGENET_STD, build_dinov2
 from ggd_flow.features.grid import feature_input_size, patch_grid_shape
@@ -249,12 +250,7 @@ def load_backbone(
     if device == "cuda" and not torch.cuda.is_available():
         raise CatalogError("features.device is cuda but torch sees no CUDA device; set features.device=cpu")
     path = resolve_weights(name, weights, hub_dir)
-    try:
-        state_dict = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises several types for a corrupt or non-checkpoint file
-        raise InputDataError(f"cannot read the {name} checkpoint {path} ({error}); replace the file") from error
-    if not isinstance(state_dict, dict):
-        raise InputDataError(f"{path} holds a {type(state_dict).__name__}, not a state_dict; use the official {name} checkpoint")
+    state_dict = read_state_dict(path, name)
     if name in DINOV2_MODELS:
         config = DINOV2_MODELS[name][0]
         module = build_dinov2(asdict(config), state_dict, source=str(path))

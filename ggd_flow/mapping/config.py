@@ -43,6 +43,9 @@ class MappingConfig:
     """Fill Gaussians are this much larger than inserted ones (they stand for a surface nobody saw)."""
     fill_opacity: float = 0.8
     """Opacity of a fill Gaussian (raised over init_opacity so the hole is covered at once)."""
+    fill_placeholder: bool = False
+    """Fill Gaussians stand in only until the real surface is seen: 'newly observed' counts the non-fill Gaussians
+    alone, and fill Gaussians whose centre projects onto a pixel where real ones are inserted are removed."""
     t_max: float = 0.1
     """T_max of L_prior = sum M |1/U - T_max| (the paper's 0.1: U is pulled to 10 on moving pixels)."""
     lambda_d: float = 0.5

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ggd_flow.geometry_torch import invert_se3, project, transform_points
 from ggd_flow.mapping.config import MappingConfig
 from ggd_flow.mapping.gaussians import GaussianMap, insertion_gaussians, knn_fill_gaussians
 from ggd_flow.mapping.losses import isotropic_loss, mapping_loss, photometric_depth_loss, uncertainty_loss, uncertainty_prior_loss
@@ -57,6 +58,7 @@ class Mapper:
         self.height, self.width = size
         self.generator = torch.Generator().manual_seed(config.seed)
         self.gaussians = GaussianMap.empty(torch.float32, self.device)
+        self.is_fill = torch.zeros(0, dtype=torch.bool, device=self.device)  # [N] which Gaussians the occlusion fill made
         self.views: list[KeyframeView] = []
         self.exposures = torch.zeros((0, 2), device=self.device)  # [K, 2] (a, b): exp(a) I + b
         with torch.random.fork_rng(devices=[]):  # seeded initial weights, the caller's global RNG left as it was
@@ -111,7 +113,7 @@ class Mapper:
             self.scene_scale = float(known.median()) if known.numel() else 1.0
         self.views.append(view)
         self.exposures = torch.cat([self.exposures.detach(), torch.zeros((1, 2), device=self.device)])
-        self._set_gaussians(self.gaussians.concatenate(self._new_gaussians(view)))
+        self._insert(view)
         config = self.config
         window = list(range(max(0, len(self.views) - config.window), len(self.views)))
         for step in range(config.iterations_per_keyframe):
@@ -120,21 +122,40 @@ class Mapper:
             self._step(index, "keyframe")
         self._prune()
 
-    def _new_gaussians(self, view: KeyframeView) -> GaussianMap:
+    def _insert(self, view: KeyframeView) -> None:
+        """Gaussians for the newly observed pixels of ``view``, and the occlusion fill under its mask."""
         config = self.config
-        if len(self.gaussians):
+        placeholder = config.fill_placeholder
+        explaining = self.gaussians.select(~self.is_fill) if placeholder else self.gaussians
+        if len(explaining):
             with torch.no_grad():
-                newly_observed = self._render(view.camera_to_world).alpha < config.new_alpha
+                newly_observed = self._render(view.camera_to_world, explaining).alpha < config.new_alpha
         else:
             newly_observed = torch.ones_like(view.dynamic)
         common = {"stride": config.sample_stride, "scale_factor": config.scale_factor, "generator": self.generator}
         inserted, _ = insertion_gaussians(view.rgb, view.depth, ~view.dynamic, newly_observed, view.camera_to_world,
                                           self.intrinsics, opacity=config.init_opacity, **common)
-        if not config.knn_fill:
-            return inserted
-        filled = knn_fill_gaussians(view.rgb, view.depth, ~view.dynamic, newly_observed, view.camera_to_world, self.intrinsics,
-                                    k=config.knn_k, fill_scale=config.fill_scale, opacity=config.fill_opacity, **common)
-        return inserted.concatenate(filled)
+        kept = ~(self.is_fill & self._centres_on(view, newly_observed & ~view.dynamic)) if placeholder else None
+        gaussians, is_fill = (self.gaussians, self.is_fill) if kept is None else (self.gaussians.select(kept), self.is_fill[kept])
+        new = inserted
+        if config.knn_fill:
+            new = new.concatenate(knn_fill_gaussians(view.rgb, view.depth, ~view.dynamic, newly_observed, view.camera_to_world,
+                                                     self.intrinsics, k=config.knn_k, fill_scale=config.fill_scale,
+                                                     opacity=config.fill_opacity, **common))
+        fill_flags = torch.arange(len(new), device=self.device) >= len(inserted)
+        self.is_fill = torch.cat([is_fill, fill_flags])
+        self._set_gaussians(gaussians.concatenate(new))
+
+    def _centres_on(self, view: KeyframeView, pixels: Tensor) -> Tensor:  # pixels [H, W] bool -> [N] bool
+        """Which Gaussians' centres project, in front of the camera, onto one of ``pixels`` of ``view``."""
+        with torch.no_grad():
+            camera = transform_points(invert_se3(view.camera_to_world), self.gaussians.means)
+            uv, z = project(camera, self.intrinsics)
+            column, row = uv[:, 0].floor().long(), uv[:, 1].floor().long()
+            inside = (z > 0) & (column >= 0) & (column < self.width) & (row >= 0) & (row < self.height)
+            hit = torch.zeros(len(self.gaussians), dtype=torch.bool, device=self.device)
+            hit[inside] = pixels[row[inside], column[inside]]
+        return hit
 
     def refine(self, progress=None) -> None:
         """The final refinement: ``final_iterations`` steps on keyframes drawn uniformly from all of them."""
@@ -149,6 +170,7 @@ class Mapper:
             for tensor in self.gaussians.tensors():
                 keep &= torch.isfinite(tensor).reshape(len(self.gaussians), -1).all(dim=1)
         if not bool(keep.all()):
+            self.is_fill = self.is_fill[keep]
             self._set_gaussians(self.gaussians.select(keep))
 
     # --- one optimisation step --------------------------------------------------------------------------

@@ -38,6 +38,7 @@ import torch.nn.functional as F
 from ggd_flow.config import config_from_dict
 from ggd_flow.errors import InputDataError
 from ggd_flow.motion.cue_encoding import GMM_FRAME_FLOOR, relative_to_frame, signed_log
+from ggd_flow.motion.masks import QUEUE_PADDINGS
 
 
 @dataclass(frozen=True)
@@ -329,13 +330,21 @@ class GMMStream:
 
     Each frame's key/value projections are computed once, when the frame arrives, and kept in a
     ring buffer of the last ``s (L - 1) + 1`` frames (s = queue_stride), of which every s-th is
-    queued; the buffer starts filled with the projections of a zero feature map. With mask
-    feedback the stream also keeps the last output probability and feeds it to the next frame.
+    queued; the buffer starts filled with the projections of a zero feature map (``queue_padding``
+    "zeros", as in training) or, with "first", with those of frame 0 itself, given frame 1's cue
+    once it arrives, so that the queue before the sequence start looks like a scene that stood
+    still rather than like nothing at all (docs/gmm.md, "Static scenes and the start of a
+    sequence"). With mask feedback the stream also keeps the last output probability and feeds it
+    to the next frame.
     """
 
-    def __init__(self, model: GMM, grid: tuple[int, int]):
+    def __init__(self, model: GMM, grid: tuple[int, int], queue_padding: str = "zeros"):
+        if queue_padding not in QUEUE_PADDINGS:
+            raise ValueError(f"queue_padding is {queue_padding!r}; use one of {list(QUEUE_PADDINGS)}")
         self.model = model
         self.grid = (int(grid[0]), int(grid[1]))
+        self.queue_padding = queue_padding
+        self.first_features: torch.Tensor | None = None  # [H', W', C] frame 0's, for "first" padding
         c = model.config
         h, w = self.grid
         param = next(model.parameters())
@@ -367,6 +376,16 @@ class GMMStream:
         frame_tokens = model.embed(features[None], None if cue is None else cue[None])  # [1, H', W', D], as queued
         tokens = model.add_prior(frame_tokens, self.previous_prob)
         keys = values = None
+        if c.queue_length and self.queue_padding == "first" and self.frames_seen < 2:
+            # Frame 0 is queued against copies of itself; at frame 1 the copies (every slot still holds
+            # one) get frame 1's cue, since frame 0 has none (no previous frame) and a queue whose cue
+            # is zero everywhere makes any residual of the current frame, parallax included, look new.
+            if self.frames_seen == 0:
+                self.first_features = features
+            padding = model.embed(self.first_features[None], None if cue is None else cue[None])
+            padded_keys, padded_values = model.project_kv(padding)
+            self.cache_keys[:] = padded_keys[0]
+            self.cache_values[:] = padded_values[0]
         if c.queue_length:
             # Chronological ring position k holds frame t-R+k; the queue is k = 0, s, ..., s(L-1) (the last is t-1).
             chronological = (torch.arange(self.ring) + self.next_slot) % self.ring
@@ -389,9 +408,10 @@ def stream_logits(
     model: GMM,
     features: Iterable[np.ndarray],  # yields [H', W', C] per frame, in order
     cues: Iterable[np.ndarray] | None,  # yields [H', W', K] per frame, or None for a features-only model
+    queue_padding: str = "zeros",
 ) -> Iterator[torch.Tensor]:  # yields [H', W'] patch logits per frame
-    """A sequence through :class:`GMMStream`, causally: frame t's logits are yielded before frame
-    t+1 is read."""
+    """A sequence through :class:`GMMStream` (with that ``queue_padding``), causally: frame t's
+    logits are yielded before frame t+1 is read."""
     stream: GMMStream | None = None
     cue_iter = iter(cues) if cues is not None else None
     for index, frame_features in enumerate(features):
@@ -403,5 +423,5 @@ def stream_logits(
             except StopIteration:
                 raise InputDataError(f"the motion cue ends before frame {index}; rerun the flow stage", frame=index) from None
         if stream is None:
-            stream = GMMStream(model, tuple(frame_features.shape[:2]))
+            stream = GMMStream(model, tuple(frame_features.shape[:2]), queue_padding)
         yield stream.step(frame_features, cue)

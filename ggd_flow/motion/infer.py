@@ -11,15 +11,17 @@ binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess`
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Iterable, Iterator, Mapping, NamedTuple
 
 import numpy as np
 import torch
 
 from ggd_flow.errors import GGDError, InputDataError
-from ggd_flow.metrics.masks import jaccard
+from ggd_flow.metrics.masks import dilate, jaccard
 from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits, upsample_logits
-from ggd_flow.motion.postprocess import binarize
+from ggd_flow.motion.masks import QUEUE_PADDINGS
+from ggd_flow.motion.postprocess import binarize, moving_threshold
 from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, memory_input, pixel_inputs
 from ggd_flow.motion.train import CHECKPOINT_FORMAT
 from ggd_flow.motion.training_data import TrainingSequence
@@ -68,6 +70,25 @@ def check_compatible(
         )
 
 
+@dataclass(frozen=True)
+class InferenceOptions:
+    """How a checkpoint runs beyond its weights. The defaults are the path every model was trained
+    and early-stopped on; the masks stage takes its own from the catalog (``MasksConfig``)."""
+
+    queue_padding: str = "zeros"
+    """What the queue holds before the sequence start: "zeros" (training) or "first" (frame 0, see ``GMMStream``)."""
+    refiner_reach: int | None = None
+    """Pixels: the refined mask is limited to the GMM's own mask (its upsampled probability through
+    Otsu and the nothing-moves rule) dilated by this much, so a frame the GMM finds static stays
+    empty and the refiner moves outlines without adding regions; None: the refiner is unconstrained."""
+
+    def __post_init__(self) -> None:
+        if self.queue_padding not in QUEUE_PADDINGS:
+            raise ValueError(f"queue_padding is {self.queue_padding!r}; use one of {list(QUEUE_PADDINGS)}")
+        if self.refiner_reach is not None and self.refiner_reach < 0:
+            raise ValueError(f"refiner_reach must be None or >= 0 pixels, got {self.refiner_reach}")
+
+
 class FramePrediction(NamedTuple):
     """One frame's output: ``prob [H, W] float32`` in [0, 1] and ``mask [H, W] bool``."""
 
@@ -99,10 +120,12 @@ def predict_sequence(
     frames: Iterable[np.ndarray] | None = None,  # yields [H, W, 3] uint8 RGB per frame (refiner only)
     residuals: Iterable[np.ndarray] | None = None,  # yields [H, W, 2] residual pixels per frame (refiner only)
     flows: Iterable[np.ndarray] | None = None,  # yields [H, W, 2] flow t-1 -> t pixels per frame (refiner memory)
+    options: InferenceOptions = InferenceOptions(),
 ) -> Iterator[FramePrediction]:
     """Causal prediction: frame t's output is yielded before frame t+1 is read. With ``refiner``,
     frame t's upsampled logits are refined with frame t's RGB, residual and (memory input) the
-    refiner's own probability of frame t-1 moved by frame t's flow, before the sigmoid."""
+    refiner's own probability of frame t-1 moved by frame t's flow, before the sigmoid (and the
+    mask limited to ``options.refiner_reach`` around the GMM's own)."""
     streams = {}
     if refiner is not None:
         used = {"frames": (frames, refiner.config.use_rgb), "residuals": (residuals, refiner.config.use_residual),
@@ -112,8 +135,14 @@ def predict_sequence(
             raise ValueError(f"this model's pixel refiner needs the {', '.join(missing)} (RGB frames and flow stage arrays)")
         streams = {name: iter(stream) for name, (stream, needed) in used.items() if needed}
     previous = torch.zeros((1, 1, *frame_hw))  # the refiner's last probability (memory input)
-    for index, logits in enumerate(stream_logits(model, features, cues)):
+    for index, logits in enumerate(stream_logits(model, features, cues, options.queue_padding)):
         upsampled = upsample_logits(logits[None].float(), tuple(frame_hw))  # [1, H, W]
+        support = None  # [H, W] bool: where the refined mask may be
+        if refiner is not None and options.refiner_reach is not None:
+            gmm_prob = torch.sigmoid(upsampled)[0].numpy()
+            threshold = moving_threshold(gmm_prob)
+            support = (np.zeros(gmm_prob.shape, bool) if threshold is None
+                       else dilate(gmm_prob > threshold, options.refiner_reach))
         if refiner is not None:
             try:
                 current = {name: np.asarray(next(stream))[None] for name, stream in streams.items()}
@@ -128,7 +157,8 @@ def predict_sequence(
         probability = torch.sigmoid(upsampled)  # [1, H, W]
         previous = probability[:, None]
         prob = probability[0].numpy()
-        yield FramePrediction(prob, binarize(prob, dilation_radius))
+        mask = binarize(prob, dilation_radius)
+        yield FramePrediction(prob, mask if support is None else mask & support)
 
 
 def load_for_features(checkpoint: dict, source: str, feature_attrs: Mapping, feature_dim: int) -> tuple[GMM, MaskRefiner | None]:
@@ -149,6 +179,7 @@ def predict_stored_sequence(
     dilation_radius: int,
     features_source: str = "features",
     frames_source: str = "frames",
+    options: InferenceOptions = InferenceOptions(),
 ) -> Iterator[FramePrediction]:
     """:func:`predict_sequence` over a sequence's stored artifacts, reading one frame of each at a
     time (the frames, residual and flow only with a refiner that uses them), at the frames' size.
@@ -174,18 +205,19 @@ def predict_stored_sequence(
         pixel_streams = {"frames": frame_by_frame(frames), "residuals": frame_by_frame(residuals),
                          "flows": frame_by_frame(flows)}
     return predict_sequence(model, frame_by_frame(features, np.float32), cue_stream, (height, width), dilation_radius,
-                            refiner, **pixel_streams)
+                            refiner, **pixel_streams, options=options)
 
 
 def predict_training_sequence(
-    model: GMM, sequence: TrainingSequence, dilation_radius: int, refiner: MaskRefiner | None = None
+    model: GMM, sequence: TrainingSequence, dilation_radius: int, refiner: MaskRefiner | None = None,
+    options: InferenceOptions = InferenceOptions(),
 ) -> Iterator[FramePrediction]:
     """:func:`predict_sequence` over a :class:`TrainingSequence` (its cue only if the model uses one,
     its frames, residual and flow only with a refiner), at the size of its ground-truth masks."""
     cues = sequence.per_frame("cue") if model.config.cue_channels else None
     return predict_sequence(model, sequence.per_frame("features"), cues, tuple(sequence.masks.shape[1:]),
                             dilation_radius, refiner, sequence.per_frame("frames"), sequence.per_frame("residual"),
-                            sequence.per_frame("flow"))
+                            sequence.per_frame("flow"), options)
 
 
 def evaluate_gmm(

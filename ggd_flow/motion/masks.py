@@ -10,14 +10,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ggd_flow.config import config_from_dict
 from ggd_flow.errors import CatalogError, InputDataError
 
+if TYPE_CHECKING:
+    from ggd_flow.motion.infer import InferenceOptions
+
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights"
 """Folder of the shipped motion models, ``gmm_<backbone>.pt``."""
 MODEL_CHOICES = ("shipped", "trained")
+QUEUE_PADDINGS = ("zeros", "first")
+"""What fills the GMM's queue before the sequence start: zero feature maps (training, the paper) or
+frame 0 (with frame 1's cue from frame 1 on; ``ggd_flow.motion.gmm.GMMStream``)."""
 
 
 def check_dilation_radius(radius: object, key: str) -> None:
@@ -34,11 +40,29 @@ class MasksConfig:
     """shipped: ``ggd_flow/motion/weights/gmm_<backbone>.pt``; trained: the ``gmm_train`` stage's model."""
     dilation_radius: int = 2
     """Disk radius (pixels) the Otsu mask is dilated by."""
+    queue_padding: str = "first"
+    """What the GMM's queue holds before the sequence start: first (frame 0, with frame 1's cue from
+    frame 1 on: the past looks like a scene that stood still) | zeros (as in training, the paper's).
+    Measured on static scenes and the start of sequences (docs/gmm.md, "Static scenes and the start")."""
+    refiner_reach: int | None = 7
+    """Pixels: the pixel refiner's mask is kept within the GMM's own mask (Otsu and the nothing-moves
+    rule on the GMM's probability) dilated by this much, so the refiner moves outlines but adds no
+    regions and a frame the GMM finds static stays empty; null: unconstrained (before issue 18)."""
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_CHOICES:
             raise CatalogError(f"masks.model is '{self.model}'; use one of {list(MODEL_CHOICES)}")
         check_dilation_radius(self.dilation_radius, "masks.dilation_radius")
+        if self.queue_padding not in QUEUE_PADDINGS:
+            raise CatalogError(f"masks.queue_padding is {self.queue_padding!r}; use one of {list(QUEUE_PADDINGS)}")
+        if self.refiner_reach is not None:
+            check_dilation_radius(self.refiner_reach, "masks.refiner_reach")
+
+    def inference_options(self) -> "InferenceOptions":
+        """These settings as the inference path's options (imports torch: not while planning)."""
+        from ggd_flow.motion.infer import InferenceOptions
+
+        return InferenceOptions(queue_padding=self.queue_padding, refiner_reach=self.refiner_reach)
 
     @classmethod
     def from_params(cls, params: dict) -> "MasksConfig":
@@ -81,5 +105,7 @@ def mask_attributes(config: MasksConfig, model_file: Path, model_sha256: str, ch
         "refiner_memory": refiner is not None and refiner.config.use_previous,
         "threshold_rule": describe_rule(),
         "dilation_radius": config.dilation_radius,
+        "queue_padding": config.queue_padding,
+        "refiner_reach": config.refiner_reach if refiner is not None else None,
         "causal": True,
     }

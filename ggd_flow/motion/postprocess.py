@@ -2,8 +2,10 @@
 
 Otsu always splits a map in two, even a flat or noise-only one; a frame where nothing moves must
 give an empty mask, so :func:`binarize` first checks that the map has a confident, well separated
-upper mode (see :class:`BinarizeConfig`). Also the classical baseline's probability map. The disk
-dilation is :func:`ggd_flow.metrics.masks.dilate`, the one the boundary F-measure matches with.
+upper mode (see :class:`BinarizeConfig`; :func:`nothing_moves` is that rule alone, which the masks
+stage also applies to the GMM's own probability before its refiner). Also the classical baseline's
+probability map. The disk dilation is :func:`ggd_flow.metrics.masks.dilate`, the one the boundary
+F-measure matches with.
 """
 
 from __future__ import annotations
@@ -78,13 +80,25 @@ def binarize(prob: np.ndarray, dilation_radius: int, config: BinarizeConfig = Bi
         raise ValueError(f"dilation_radius must be >= 0, got {dilation_radius}")
     if not (prob.min() >= 0.0 and prob.max() <= 1.0):  # also catches NaN
         raise ValueError(f"probability map must lie in [0, 1], got values in [{prob.min()}, {prob.max()}]")
-    empty = np.zeros(prob.shape, bool)
-    if prob.max() < config.min_peak:
-        return empty
-    threshold, separation = otsu_split(prob)
-    if separation < config.min_separation:
-        return empty
+    threshold = moving_threshold(prob, config)
+    if threshold is None:
+        return np.zeros(prob.shape, bool)
     return dilate(prob > threshold, dilation_radius)
+
+
+def moving_threshold(prob: np.ndarray, config: BinarizeConfig = BinarizeConfig()) -> float | None:
+    """The Otsu threshold of ``prob: [H, W]``, or None where the nothing-moves rule holds
+    (``prob.max() < config.min_peak`` or Otsu class means less than ``config.min_separation`` apart)."""
+    if prob.max() < config.min_peak:
+        return None
+    threshold, separation = otsu_split(prob)
+    return None if separation < config.min_separation else threshold
+
+
+def nothing_moves(prob: np.ndarray, config: BinarizeConfig = BinarizeConfig()) -> bool:
+    """Whether :func:`binarize` gives ``prob: [H, W]`` an empty mask by the nothing-moves rule."""
+    assert prob.ndim == 2, f"probability map must be [H, W], got shape {prob.shape}"
+    return moving_threshold(prob, config) is None
 
 
 def classical_motion_prob(residual: np.ndarray, half_cue: float = 0.5) -> np.ndarray:

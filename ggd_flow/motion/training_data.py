@@ -84,6 +84,31 @@ def check_split(train: Sequence[str], val: Sequence[str], known: Sequence[str]) 
     return train, val
 
 
+DAVIS_SOURCES = (
+    "DAVIS 2016 from https://davischallenge.org/davis2016/code.html (DAVIS-data.zip, 480p) or DAVIS 2017 "
+    "from https://davischallenge.org/davis2017/code.html (TrainVal, 480p; the same sequences and more)"
+)
+"""Where a user gets the DAVIS data the training split names (docs/gmm.md, "Your own DAVIS")."""
+
+
+def missing_davis_message(missing: Mapping[str, str], catalog_file: str) -> str | None:
+    """One message for the training split's DAVIS sequences whose data is absent, or None.
+
+    ``missing``: sequence name -> the folder that should hold its frames (``JPEGImages/480p/<seq>``),
+    for those where it does not exist; ``catalog_file`` declares them.
+    """
+    if not missing:
+        return None
+    (first, folder), *rest = missing.items()
+    others = f" and {len(rest)} more ({', '.join(name for name, _ in rest)})" if rest else ""
+    return (
+        f"gmm_train trains on DAVIS, but the frames of '{first}' ({folder}){others} are not there. Get "
+        f"{DAVIS_SOURCES}, unpack it and set its root (the folder holding JPEGImages/ and Annotations/) once, "
+        f"on the '&davis_root' line of {catalog_file}; or train without DAVIS: drop the davis_* names from "
+        "gmm.train_sequences / gmm.val_sequences"
+    )
+
+
 def check_feature_attributes(attributes: Mapping[str, Mapping], backbone: str) -> tuple[str, int]:
     """``attributes``: sequence -> attrs of its features artifact, in split order. Every sequence
     must share the first one's backbone and patch size, and the backbone must be ``backbone``

@@ -11,7 +11,7 @@ from ggd_flow.errors import CatalogError
 
 MASK_SOURCES = ("gmm", "gt", "none")
 STATIC_WEIGHTS = ("mask", "prob")
-DEPTH_PRIORS = ("none", "gt", "external")
+DEPTH_PRIORS = ("none", "gt", "external", "network")
 FLOW_PRESETS = ("ultrafast", "fast", "medium")
 
 
@@ -28,7 +28,9 @@ class TrackingConfig:
     """Lowest static weight a pixel can get (0: masked pixels contribute nothing, as in the paper)."""
     depth_prior: str = "none"
     """Mono-depth prior D_est: none | gt (the sequence's depth, sensor or synthetic) | external (depth maps a user
-    computed elsewhere, read from ``depth_prior_path``)."""
+    computed elsewhere, read from ``depth_prior_path``) | network (the depth stage's Depth Anything V2: a metric
+    head is used as is, a relative one gets a scale and shift per keyframe fitted against the tracked inverse
+    depth, docs/depth.md)."""
     depth_prior_path: str | None = None
     """For ``external``: a folder of per-frame depth PNGs (TUM scale 5000, named like ``frames.parquet``'s
     source files) or a zarr array ``[N, H, W]`` float metres at the frames' size."""

@@ -47,16 +47,37 @@ def static_weight_frames(
     return ((~np.asarray(array[index], bool)).astype(np.float32) for index in range(count))
 
 
+def relative_prior(config: TrackingConfig, network_depth: Any | None) -> bool:
+    """True when the prior is the depth stage's relative output (inverse depth up to a scale and shift per frame,
+    ``depth.head: relative``), which the tracker aligns itself; False for a prior in metres, or none."""
+    if config.depth_prior != "network":
+        return False
+    if network_depth is None:
+        raise InputDataError("tracking.depth_prior is network but the depth stage's output is missing; run: "
+                             "ggd-flow run --stage depth")
+    output = dict(network_depth.attrs).get("output")
+    if output not in ("relative", "metric"):
+        raise InputDataError(f"the depth stage's output says output={output!r}, not relative or metric; re-run: "
+                             "ggd-flow run --stage depth --force")
+    return output == "relative"
+
+
 def prior_depth_frames(
     config: TrackingConfig,
     seq: str,
     shape: tuple[int, int, int],
     gt_depth: Any | None,  # [N, H, W] float32 metres, for depth_prior: gt
     source_files: list[str],
+    network_depth: Any | None = None,  # [N, H, W] float32, the depth stage's output, for depth_prior: network
 ) -> Iterator[np.ndarray] | None:
-    """D_est per frame, ``[H, W] float32`` metres (0 unknown), or None without a prior."""
+    """D_est per frame, ``[H, W] float32`` (0 unknown), or None without a prior: metres, except for a relative
+    network prior (:func:`relative_prior`), whose frames are its relative inverse depth as stored."""
     if config.depth_prior == "none":
         return None
+    if config.depth_prior == "network":
+        relative_prior(config, network_depth)  # refuses a missing or unlabelled array
+        _check_shape(network_depth, shape, "the depth stage's output", seq)
+        return (np.asarray(network_depth[index], np.float32) for index in range(shape[0]))
     if config.depth_prior == "gt":
         if gt_depth is None:
             raise CatalogError(

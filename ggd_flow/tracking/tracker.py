@@ -7,19 +7,23 @@ optimised (frontend). At the end all keyframes are optimised together, with prox
 keyframes that still overlap (backend). Every other frame gets the SE(3) interpolation of its two
 keyframes' poses, refined against them with their depths held (motion-only).
 
-Poses are camera-to-world (``ggd_flow.geometry``). Without a depth prior the scale is the solver's:
-mean inverse depth 1 over the first window.
+Poses are camera-to-world (``ggd_flow.geometry``). Without a metric depth prior the scale is the solver's:
+mean inverse depth 1 over the first window. A relative prior (inverse depth up to a scale and shift per frame)
+gets each keyframe's scale and shift fitted against the current inverse depth inside the optimisation
+(``ggd_flow.depth.alignment``, docs/depth.md).
 """
 
 from __future__ import annotations
 
 import logging
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
+from ggd_flow.depth.alignment import fit_scale_shift
 from ggd_flow.geometry_torch import se3_exp, se3_log
 from ggd_flow.motion.flow import to_gray
 from ggd_flow.tracking.bundle_adjustment import (
@@ -50,7 +54,7 @@ class _Frame:
     index: int
     gray: np.ndarray  # [H, W] uint8 (dropped for non-keyframes once refined)
     static: np.ndarray  # [Hg, Wg] float32 static weight per grid cell
-    prior: np.ndarray | None  # [Hg, Wg] float32 prior inverse depth, 0 where unknown
+    prior: np.ndarray | None  # [Hg, Wg] float32 prior inverse depth (relative prior: as predicted), 0 where unknown
     links: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)
     """Non-keyframes: (keyframe number, target [P, 2], weight [P]) from that keyframe into this frame."""
 
@@ -66,7 +70,10 @@ class TrackingResult:
     log: list[dict]
     warnings: list[str]
     metric_scale: bool
-    """True when a depth prior fixed the scale (metres); False: the solver's normalised scale."""
+    """True when a metric depth prior fixed the scale (metres); False: the solver's normalised scale."""
+    prior_affine: np.ndarray | None = None
+    """Relative prior only: [K, 2] float64 (scale, shift) per keyframe, inverse depth = scale * relative + shift;
+    NaN for a keyframe whose fit never succeeded (its prior stayed out)."""
 
 
 class Tracker:
@@ -78,7 +85,10 @@ class Tracker:
         intrinsics: np.ndarray,  # [3, 3] of the frames
         frame_hw: tuple[int, int],
         correspondences: CorrespondenceSource | None = None,
+        relative_prior: bool = False,
     ):
+        """``relative_prior``: the priors given to :meth:`add_frame` are relative inverse depth (up to a scale and
+        shift per frame, e.g. Depth Anything V2's relative head), not metres."""
         assert intrinsics.shape == (3, 3), f"intrinsics are 3x3, got {intrinsics.shape}"
         self.config = config
         self.device = torch.device(config.device)
@@ -102,13 +112,20 @@ class Tracker:
         self.warnings: list[str] = []
         self.initialised = False
         self.has_prior = config.depth_prior != "none"
+        self.relative_prior = self.has_prior and relative_prior
+        self.metric_prior = self.has_prior and not relative_prior
+        """Only a metric prior fixes the scale; a relative one leaves it a gauge, like no prior."""
+        self.prior_affine = torch.zeros(0, 2, dtype=DTYPE, device=self.device)
+        """Relative prior: (scale, shift) per keyframe; NaN until the first successful fit (the prior stays out)."""
 
     # -- input -------------------------------------------------------------------------------
     def add_frame(self, rgb: np.ndarray, static: np.ndarray, prior_depth: np.ndarray | None = None) -> None:
-        """rgb: [H, W, 3] uint8; static: [H, W] float static weight S in [0, 1]; prior_depth: [H, W] metres, 0 unknown."""
+        """rgb: [H, W, 3] uint8; static: [H, W] float static weight S in [0, 1]; prior_depth: [H, W] metres (a
+        relative prior: relative inverse depth), 0 unknown."""
         assert rgb.shape[:2] == self.frame_hw and static.shape == self.frame_hw, (
             f"frame {self.frame_count}: rgb {rgb.shape} / static {static.shape} do not match {self.frame_hw}"
         )
+        assert prior_depth is not None or not self.relative_prior, f"frame {self.frame_count}: a relative prior needs every frame's"
         static_grid = np.maximum(pool_to_cells(static, self.config.grid_stride), self.config.static_floor)
         frame = _Frame(self.frame_count, to_gray(rgb), static_grid, self._prior_grid(prior_depth))
         self.frame_count += 1
@@ -138,9 +155,11 @@ class Tracker:
         cells = prior_depth[: rows * stride, : cols * stride].reshape(rows, stride, cols, stride).transpose(0, 2, 1, 3).reshape(rows, cols, -1)
         # The median of a cell's known depths: robust to depth edges and holes.
         known = np.where(cells > 0, cells, np.nan)
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # cells without a known value: NaN, dropped below
             median = np.nanmedian(known, axis=2)
-        return np.where(np.isfinite(median) & (median > 0), 1.0 / median, 0.0).astype(np.float32)
+            inverse = median if self.relative_prior else 1.0 / median
+        return np.where(np.isfinite(median) & (median > 0), inverse, 0.0).astype(np.float32)
 
     def _edge(self, source: _Frame, target_frame: _Frame, corr: Correspondences) -> tuple[np.ndarray, np.ndarray]:
         """Target pixels [P, 2] and weights [P] = confidence x S_i(p) x S_j(target)."""
@@ -159,13 +178,38 @@ class Tracker:
         else:
             start = 1.0
         depth = torch.full((1, len(self.rays)), start, dtype=DTYPE, device=self.device)
-        if frame.prior is not None and self.has_prior:
+        if self.relative_prior:  # not fitted yet: the depth starts as without a prior
+            self.prior_affine = torch.cat([self.prior_affine, torch.full((1, 2), torch.nan, dtype=DTYPE, device=self.device)])
+        self.keyframes.append(frame)
+        if frame.prior is not None and self.metric_prior:
             prior = torch.as_tensor(frame.prior.reshape(1, -1), dtype=DTYPE, device=self.device)
             depth = torch.where(prior > 0, prior, depth)
-        self.keyframes.append(frame)
         frame.links = []
         self.poses = torch.cat([self.poses, pose[None]])
         self.inverse_depth = torch.cat([self.inverse_depth, depth])
+
+    def _prior_inverse_depth(self, number: int) -> np.ndarray:
+        """The prior inverse depth [P] of keyframe ``number`` (a relative one through its scale and shift; all unknown
+        before its first fit), 0 unknown."""
+        prior = self.keyframes[number].prior.reshape(-1).astype(np.float64)
+        if not self.relative_prior:
+            return prior
+        scale, shift = self.prior_affine[number].tolist()
+        with np.errstate(invalid="ignore"):  # NaN before the first fit: nothing is known
+            aligned = scale * prior + shift
+            return np.where((prior > 0) & (aligned > 0), aligned, 0.0)
+
+    def _fit_prior_affine(self, active: list[int], depth: torch.Tensor, observed: torch.Tensor, first_fits: bool) -> None:
+        """Refit (scale, shift) of the active keyframes' relative priors against their current inverse depth
+        ``depth`` [A, P], on static pixels seen by an edge (``observed`` [A, P] bool): only those fitted before
+        unless ``first_fits``. A keyframe whose fit is not trusted keeps its previous values."""
+        relative = torch.as_tensor(np.stack([self.keyframes[n].prior.reshape(-1) for n in active]), dtype=DTYPE, device=self.device)
+        static = torch.as_tensor(np.stack([self.keyframes[n].static.reshape(-1) for n in active]), dtype=DTYPE, device=self.device)
+        scale, shift, ok = fit_scale_shift(relative, depth, static * observed * (relative > 0))
+        rows = torch.tensor(active, device=self.device)
+        current = self.prior_affine[rows]
+        update = ok if first_fits else ok & torch.isfinite(current[:, 0])
+        self.prior_affine[rows] = torch.where(update[:, None], torch.stack([scale, shift], 1), current)
 
     def _promote(self, frame: _Frame, forward: Correspondences, backward: Correspondences) -> None:
         last = len(self.keyframes) - 1
@@ -251,8 +295,16 @@ class Tracker:
             fixed[0] = True
         else:
             fixed[: cfg.fixed_in_window] = True
-        # Without a prior, only the first keyframe is fixed while it is active: scale is then a free gauge.
-        renormalise = includes_first and not self.has_prior
+        # Without a metric prior, only the first keyframe is fixed while it is active: scale is then a free gauge.
+        renormalise = includes_first and not self.metric_prior
+        # A keyframe's relative prior enters the cost once its scale and shift were fitted to the depth of its first
+        # optimisation, which runs without it (with lambda_d the prior dominates: fitted to the initial guess, it
+        # would pin the depth there). From then on they are refitted after every accepted step: alternating with
+        # the Gauss-Newton steps, this descends the joint cost over depth, scale and shift.
+        observed = None
+        if self.relative_prior:  # grid pixels some edge of the window sees: only they carry tracked depth
+            observed = torch.zeros(len(active), len(self.rays), dtype=DTYPE, device=self.device).index_add_(
+                0, graph.source, graph.weight) > 0
         prior = self._depth_prior(active)
         smooth_pairs = torch.tensor([(k - 1, k) for k in range(1, len(active))], dtype=torch.long, device=self.device).reshape(-1, 2)
         poses, depth = self.poses[active], self.inverse_depth[active]
@@ -270,6 +322,10 @@ class Tracker:
             if accepted:
                 poses, depth, cost = new_poses, new_depth, new_cost
                 lm = max(lm / 3.0, 1e-9)
+                if self.relative_prior:
+                    self._fit_prior_affine(active, depth, observed, first_fits=False)
+                    args["prior"] = self._depth_prior(active)
+                    cost = total_cost(poses, depth, self.rays, self.intrinsics, graph, **args)
             else:
                 lm = lm * 10.0
             self.log.append({
@@ -278,6 +334,8 @@ class Tracker:
                 "seconds": time.perf_counter() - started,
             })
         self.poses[active], self.inverse_depth[active] = poses, depth
+        if self.relative_prior:
+            self._fit_prior_affine(active, depth, observed, first_fits=True)
 
     def _depth_prior(self, active: list[int]) -> DepthPrior | None:
         if not self.has_prior:
@@ -289,8 +347,9 @@ class Tracker:
                 values.append(np.zeros(len(self.rays), np.float32))
                 weights.append(np.zeros(len(self.rays), np.float32))
             else:
-                values.append(frame.prior.reshape(-1))
-                weights.append(self.config.lambda_depth * frame.static.reshape(-1) * (frame.prior.reshape(-1) > 0))
+                prior = self._prior_inverse_depth(number)
+                values.append(prior)
+                weights.append(self.config.lambda_depth * frame.static.reshape(-1) * (prior > 0))
         return DepthPrior(*(torch.as_tensor(np.stack(rows), dtype=DTYPE, device=self.device) for rows in (values, weights)))
 
     def _add_proximity_edges(self) -> int:
@@ -375,7 +434,8 @@ class Tracker:
             grid_pixels=self.grid,
             log=self.log,
             warnings=self.warnings,
-            metric_scale=self.has_prior,
+            metric_scale=self.metric_prior,
+            prior_affine=self.prior_affine.cpu().numpy() if self.relative_prior else None,
         )
 
     def _non_keyframe_pose(self, frame: _Frame) -> torch.Tensor:
@@ -418,11 +478,12 @@ def track_sequence(
     statics,  # iterable of [H, W] float32 static weights
     intrinsics: np.ndarray,  # [3, 3]
     frame_hw: tuple[int, int],
-    priors=None,  # iterable of [H, W] metres or None
+    priors=None,  # iterable of [H, W] metres (relative_prior: relative inverse depth) or None
     correspondences: CorrespondenceSource | None = None,
+    relative_prior: bool = False,
 ) -> TrackingResult:
     """Track a whole sequence: the streaming loop around ``Tracker``."""
-    tracker = Tracker(config, intrinsics, frame_hw, correspondences)
+    tracker = Tracker(config, intrinsics, frame_hw, correspondences, relative_prior)
     priors = priors if priors is not None else iter(lambda: None, 0)
     for rgb, static, prior in zip(frames, statics, priors):
         tracker.add_frame(rgb, static, prior)

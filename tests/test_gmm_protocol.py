@@ -1,0 +1,90 @@
+"""The motion masks' protocol (ggd_flow.motion.protocol), its catalogs, and what gmm_train tells a
+user whose DAVIS is not where catalogs/davis.yaml points."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ggd_flow.engine.catalog import load_catalog
+from ggd_flow.engine.runner import Pipeline
+from ggd_flow.errors import InputDataError
+from ggd_flow.motion.protocol import (DAVIS_2016, MOVERS_TEST, MOVERS_VALIDATION, SPLITS, STATIC_TEST,
+                                      STATIC_VALIDATION, TOY_TRAIN, TOY_VALIDATION, davis_folds)
+
+ROOT = Path(__file__).resolve().parents[1]
+DAVIS_CATALOG = ROOT / "catalogs" / "davis.yaml"
+PROTOCOL_CATALOG = ROOT / "catalogs" / "masks_protocol.yaml"
+
+
+def test_every_davis_sequence_is_tested_once_by_a_model_that_never_saw_it():
+    folds = davis_folds()
+    assert len(folds) == 7 and all(len(fold.test) == 2 for fold in folds)
+    tested = [name for fold in folds for name in fold.test]
+    assert sorted(tested) == sorted(f"davis_{name}" for name in DAVIS_2016)
+    for fold in folds:
+        assert not set(fold.test) & set(fold.validation) and not set(fold.test) & set(fold.train)
+        assert not set(fold.validation) & set(fold.train)
+        assert len(fold.test) + len(fold.validation) + len(fold.train) == 14
+    with pytest.raises(ValueError, match="do not split into 4 equal folds"):
+        davis_folds(folds=4)
+
+
+def test_validation_and_test_share_no_sequence_and_exist_in_the_catalogs():
+    validation = set(STATIC_VALIDATION) | set(MOVERS_VALIDATION)
+    test = set(STATIC_TEST) | set(MOVERS_TEST)
+    assert not validation & test
+    assert SPLITS["validation"] == (STATIC_VALIDATION, MOVERS_VALIDATION)
+    catalog = load_catalog([ROOT / "catalog.yaml", DAVIS_CATALOG, PROTOCOL_CATALOG], data_dir=ROOT / "data")
+    names = set(validation | test | set(TOY_TRAIN) | set(TOY_VALIDATION))
+    assert names <= set(catalog.sequences)
+    assert not test & set(catalog.params["gmm"]["train_sequences"] + catalog.params["gmm"]["val_sequences"])
+    for name in STATIC_VALIDATION + STATIC_TEST:
+        entry = catalog.sequences[name]
+        assert entry["source"] == "tum" or entry["movers"] == 0, name
+
+
+def test_the_protocols_toy_seeds_are_used_nowhere_else():
+    """The static toy scenes' seeds appear in no other catalog, test or benchmark: no decision saw them."""
+    entries = yaml.safe_load(PROTOCOL_CATALOG.read_text())["sequences"]
+    seeds = {entry["seed"] for name, entry in entries.items() if name.startswith("toy_static")}
+    assert seeds == {401, 402, 501, 502, 503}
+    others = [p for folder in ("catalogs", "tests", "benchmarks") for p in (ROOT / folder).rglob("*")
+              if p.suffix in (".yaml", ".py") and p not in (PROTOCOL_CATALOG, Path(__file__).resolve())]
+    for path in others + [ROOT / "catalog.yaml"]:
+        text = path.read_text()
+        for seed in seeds:
+            assert not re.search(rf"seed\s*[:=]\s*{seed}\b", text), (path, seed)
+
+
+def test_davis_root_is_one_setting():
+    """All 14 DAVIS entries take their path from the one '&davis_root' anchor."""
+    text = DAVIS_CATALOG.read_text()
+    assert text.count("path: &davis_root ") == 1 and text.count("path: *davis_root,") == 13
+    entries = yaml.safe_load(text)["sequences"]
+    davis = {name: entry for name, entry in entries.items() if entry["source"] == "davis"}
+    assert {entry["sequence"] for entry in davis.values()} == set(DAVIS_2016)
+    assert len({entry["path"] for entry in davis.values()}) == 1
+
+
+def test_gmm_train_without_davis_says_what_to_get_and_where_to_set_it(tmp_path):
+    moved = tmp_path / "davis.yaml"
+    moved.write_text(DAVIS_CATALOG.read_text().replace("../../shared/data/davis2016", str(tmp_path / "no_davis")))
+    pipeline = Pipeline(load_catalog([ROOT / "catalog.yaml", moved], data_dir=tmp_path / "data"))
+    with pytest.raises(InputDataError) as error:
+        pipeline.plan(stage="gmm_train")
+    message = str(error.value)
+    lines = [line for line in message.splitlines() if line.strip().startswith("gmm_train:")]
+    assert len(lines) == 1, message  # one message for the 14 sequences, not one each
+    assert "davischallenge.org/davis2016" in lines[0] and "davischallenge.org/davis2017" in lines[0]
+    assert f"'&davis_root' line of {moved}" in lines[0]
+    assert str(tmp_path / "no_davis" / "JPEGImages" / "480p" / "bmx-trees") in lines[0] and "13 more" in lines[0]
+
+
+def test_gmm_train_with_davis_in_place_plans(shared_dir, tmp_path):
+    pipeline = Pipeline(load_catalog([ROOT / "catalog.yaml", DAVIS_CATALOG], data_dir=tmp_path / "data"))
+    plan, _ = pipeline.plan(stage="gmm_train")
+    assert ("gmm_train", None) in [step.key for step in plan]
