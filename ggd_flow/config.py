@@ -5,12 +5,24 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, TypeVar
 
 from ggd_flow.errors import CatalogError
 
 ConfigT = TypeVar("ConfigT")
+
+
+def torch_hub_dir() -> Path:
+    """``torch.hub.get_dir()`` without importing torch (planning a run must stay light): ``$TORCH_HOME/hub``, else
+    ``$XDG_CACHE_HOME/torch/hub``, else ``~/.cache/torch/hub``. Official weights a user brings are looked for in
+    its ``checkpoints`` folder, where torch and torchvision cache their downloads."""
+    torch_home = os.environ.get("TORCH_HOME")
+    if torch_home is None:
+        torch_home = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "torch")
+    return Path(os.path.expanduser(torch_home)) / "hub"
 
 
 def reject_unknown_keys(cls: type, values: dict[str, Any], where: str, error: type[Exception] = CatalogError,

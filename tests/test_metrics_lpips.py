@@ -10,9 +10,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from ggd_flow.config import torch_hub_dir
 from ggd_flow.errors import CatalogError, InputDataError
 from ggd_flow.metrics.lpips import Lpips, build_lpips
-from ggd_flow.metrics.lpips_weights import BACKBONE_FILES, lpips_files, torch_hub_dir
+from ggd_flow.metrics.lpips_weights import BACKBONE_FILES, lpips_files
 
 DATA = Path(__file__).parent / "data"
 sys.path.insert(0, str(DATA))

@@ -7,11 +7,11 @@ message naming the file, its official source and where to put it.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ggd_flow.config import torch_hub_dir
 from ggd_flow.depth.config import DepthConfig
 from ggd_flow.errors import CatalogError, InputDataError
 
@@ -38,10 +38,8 @@ def checkpoint_url(config: DepthConfig) -> str:
 
 
 def hub_checkpoints_dir() -> Path:
-    """``torch.hub.get_dir() / "checkpoints"`` by torch's own rule ($TORCH_HOME, else $XDG_CACHE_HOME/torch, else
-    ~/.cache/torch), without importing torch: planning a run (the stage's input check) must stay light."""
-    cache = os.environ.get("XDG_CACHE_HOME", "~/.cache")
-    return Path(os.environ.get("TORCH_HOME", os.path.join(cache, "torch"))).expanduser() / "hub" / "checkpoints"
+    """``torch.hub.get_dir() / "checkpoints"``, without importing torch (:func:`ggd_flow.config.torch_hub_dir`)."""
+    return torch_hub_dir() / "checkpoints"
 
 
 def weights_path(config: DepthConfig) -> Path:

@@ -15,10 +15,10 @@ A path the user set must exist (an error); a default that is absent only makes L
 from __future__ import annotations
 
 import importlib.util
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from ggd_flow.config import torch_hub_dir
 from ggd_flow.errors import CatalogError
 
 BACKBONE_FILES = {"alex": "alexnet-owt-7be5be79.pth", "vgg": "vgg16-397923af.pth"}
@@ -52,15 +52,6 @@ class LpipsFiles:
     def existing(self) -> list[Path]:
         """The files that exist, for the fingerprint: LPIPS reruns when they appear or change."""
         return [path for path in (self.backbone, self.heads) if path is not None and path.is_file()]
-
-
-def torch_hub_dir() -> Path:
-    """``torch.hub.get_dir()`` without importing torch: ``$TORCH_HOME/hub``, else ``$XDG_CACHE_HOME/torch/hub``,
-    else ``~/.cache/torch/hub``."""
-    torch_home = os.environ.get("TORCH_HOME")
-    if torch_home is None:
-        torch_home = os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "torch")
-    return Path(os.path.expanduser(torch_home)) / "hub"
 
 
 def lpips_files(net: str, backbone: str | None, heads: str | None) -> LpipsFiles | None:
