@@ -23,7 +23,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream  # noqa: E402
-from ggd_flow.motion.infer import load_gmm, load_refiner, predict_sequence  # noqa: E402
+from ggd_flow.motion.infer import InferenceOptions, load_gmm, load_refiner, predict_sequence  # noqa: E402
 from ggd_flow.motion.masks import MasksConfig  # noqa: E402
 from ggd_flow.motion.refine import MaskRefiner, RefinerConfig  # noqa: E402
 
@@ -56,12 +56,29 @@ STAGE_OPTIONS = MasksConfig().inference_options()
 """The masks stage's defaults (queue padding, refiner reach: the GMM's own Otsu and a dilation more per frame)."""
 
 
+PREVIOUS_OPTIONS = InferenceOptions(queue_padding="zeros", refiner_reach=None)
+"""The stage's defaults before issue 18, for the same-run comparison the machine's noise calls for."""
+
+
 def full_path(model: GMM, features: torch.Tensor, cues: torch.Tensor, refiner: MaskRefiner | None = None,
-              frames: np.ndarray | None = None, residuals: np.ndarray | None = None, flows: np.ndarray | None = None) -> None:
+              frames: np.ndarray | None = None, residuals: np.ndarray | None = None, flows: np.ndarray | None = None,
+              options: InferenceOptions = STAGE_OPTIONS) -> None:
     for _ in predict_sequence(model, features.numpy(), None if cues is None else cues.numpy(), FRAME_HW,
                               dilation_radius=2, refiner=refiner, frames=frames, residuals=residuals, flows=flows,
-                              options=STAGE_OPTIONS):
+                              options=options):
         pass
+
+
+def matmul_seconds(repeats: int) -> float:
+    """Fastest 1024^3 float32 matmul on the same threads: the reference the rows are divided by."""
+    a, b = torch.rand(1024, 1024), torch.rand(1024, 1024)
+    a @ b
+    best = float("inf")
+    for _ in range(repeats):
+        began = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - began)
+    return best
 
 
 def main() -> None:
@@ -90,9 +107,13 @@ def main() -> None:
     def refined_path(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
         full_path(model, features, cues, refiner, frames, residuals, flows)
 
+    def previous_refined_path(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
+        full_path(model, features, cues, refiner, frames, residuals, flows, PREVIOUS_OPTIONS)
+
     paths = (("model, cached stream", cached), ("model, uncached reference", uncached),
              ("stage path (cached + upsample + Otsu + dilation)", full_path),
-             ("stage path + pixel refiner", refined_path))
+             ("stage path + pixel refiner", refined_path),
+             ("the same before issue 18 (zero padding, no reach)", previous_refined_path))
     best = {name: float("inf") for name, _ in paths}
     for name, fn in paths:
         fn(model, features[:5], None if cues is None else cues[:5])  # warm-up
@@ -102,12 +123,14 @@ def main() -> None:
             began = time.perf_counter()
             fn(model, features, cues)
             best[name] = min(best[name], time.perf_counter() - began)
+    reference = matmul_seconds(10)
     rows = [(name, args.frames / seconds, 1000 * seconds / args.frames) for name, seconds in best.items()]
     print(f"grid {GRID[0]}x{GRID[1]}, L={config.queue_length}, C={config.feature_dim}, model_dim={config.model_dim}, "
-          f"cue={config.cue_channels}, threads={args.threads}, frames={args.frames}")
-    print(f"{'path':<52}{'frames/s':>10}{'ms/frame':>10}")
+          f"cue={config.cue_channels}, threads={args.threads}, frames={args.frames}; "
+          f"1024^3 float32 matmul {1000 * reference:.1f} ms")
+    print(f"{'path':<52}{'frames/s':>10}{'ms/frame':>10}{'x matmul':>10}")
     for name, fps, ms in rows:
-        print(f"{name:<52}{fps:>10.1f}{ms:>10.2f}")
+        print(f"{name:<52}{fps:>10.1f}{ms:>10.2f}{ms / (1000 * reference):>10.2f}")
 
 
 if __name__ == "__main__":

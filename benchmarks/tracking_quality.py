@@ -70,6 +70,23 @@ def track_one(catalog, seq: str, overrides: dict) -> dict | None:
             "fps": count / seconds, "keyframes": len(result.keyframe_frames)}
 
 
+SHARED = ROOT.parent / "shared" / "data"
+COMPOSITES = {"composite_one": ("1", "0.12"), "composite_crowd": ("3", "0.4")}
+"""Objects and coverage of each DAVIS-on-TUM composite (the commands in catalogs/composites.yaml)."""
+
+
+def ensure_composites(seqs: list[str]) -> None:
+    """Write the composites the catalog names but the data folder lacks (they are not made by ingest)."""
+    for name, (objects, coverage) in COMPOSITES.items():
+        folder = ROOT / "data" / "01_raw" / "composites" / name
+        if name not in seqs or folder.is_dir():
+            continue
+        if not SHARED.is_dir():
+            sys.exit(f"{name} needs ../shared (the TUM excerpt and DAVIS 2016) to be written; run with --seq to leave it out")
+        subprocess.run([sys.executable, "-m", "ggd_flow.cli", "composite", str(folder), "--background", str(SHARED / "tum" / "fr2_desk_20"),
+                        "--davis", str(SHARED / "davis2016"), "--objects", objects, "--coverage", coverage], check=True, cwd=ROOT)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-dir", default=str(ROOT / "data" / "tracking"))
@@ -77,6 +94,7 @@ def main() -> int:
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS))
     args = parser.parse_args()
     seq_args = [a for s in (args.seq or []) for a in ("--seq", s)]
+    ensure_composites(args.seq or list(COMPOSITES))
     subprocess.run([sys.executable, "-m", "ggd_flow.cli", "--catalog", str(CATALOG), "--data-dir", args.data_dir, "run",
                     "--stage", "masks", *seq_args], check=True, cwd=ROOT)
     catalog = load_catalog([ROOT / "catalog.yaml", CATALOG], [], Path(args.data_dir))

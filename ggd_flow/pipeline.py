@@ -120,8 +120,15 @@ def check_sequence(name: str, entry: dict, folder: Path) -> dict:
     return check_catalog_entry(name, entry, folder)
 
 
+_DEFAULT_THREADS: list[int] = []
+"""torch's intra-op thread count as this process found it before the first step."""
+
+
 def set_threads(count: int) -> None:
-    """The engine's thread hook: ``count`` intra-op threads for torch."""
+    """The engine's thread hook: ``count`` intra-op threads for torch; 0: the process's default (the map stage sets
+    one thread for its rasteriser, which must not carry over to the steps after it)."""
     import torch
 
-    torch.set_num_threads(count)
+    if not _DEFAULT_THREADS:
+        _DEFAULT_THREADS.append(torch.get_num_threads())
+    torch.set_num_threads(count or _DEFAULT_THREADS[0])

@@ -185,7 +185,7 @@ def test_the_pipeline_module_supplies_the_domain(fake_catalog, tmp_path):
     fake_stages.THREADS_GIVEN.clear()
     pipeline.execute(("make", "alpha"))
     pipeline.execute(("make", "beta"), threads=3)
-    assert fake_stages.THREADS_GIVEN == [3]
+    assert fake_stages.THREADS_GIVEN == [0, 3]  # 0: the libraries' default, undoing an earlier step's setting
 
 
 def test_unknown_pipeline_module_is_a_catalog_error(tmp_path):
@@ -248,3 +248,20 @@ def test_declared_parameters_of_the_whole_plan_are_checked_before_anything_runs(
     # A step planned on its own is checked too (its context is where stage hooks first read parameters).
     with pytest.raises(CatalogError, match="make.value is 'x'"):
         pipeline.context(("make", "alpha"))
+
+
+def test_source_file_fingerprint_follows_name_and_content_not_folder(tmp_path):
+    """A moved checkout or a copied weight file is the same input; an edited one is not."""
+    from ggd_flow.engine.fingerprint import FileHashCache
+
+    hashes = FileHashCache(tmp_path / "cache.json")
+    for folder in ("checkout", "moved/elsewhere"):
+        (tmp_path / folder).mkdir(parents=True)
+        (tmp_path / folder / "weights.pt").write_bytes(b"\x00weights")
+        (tmp_path / folder / "licence.txt").write_text("BSD-3")
+    original = hashes.files_hash([tmp_path / "checkout" / "weights.pt", tmp_path / "checkout" / "licence.txt"])
+    moved = hashes.files_hash([tmp_path / "moved/elsewhere" / "licence.txt", tmp_path / "moved/elsewhere" / "weights.pt"])
+    assert moved == original
+    (tmp_path / "moved/elsewhere" / "weights.pt").write_bytes(b"\x00other")
+    assert hashes.files_hash([tmp_path / "moved/elsewhere" / "weights.pt", tmp_path / "moved/elsewhere" / "licence.txt"]) != original
+    assert hashes.files_hash([tmp_path / "checkout" / "missing.pt"]) != hashes.files_hash([tmp_path / "checkout" / "weights.pt"])

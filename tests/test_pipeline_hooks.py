@@ -78,8 +78,12 @@ def test_thread_hook_sets_torch_threads():
 
     before = torch.get_num_threads()
     try:
-        load_catalog([ROOT / "catalog.yaml"]).hooks.give_threads(1)
+        hooks = load_catalog([ROOT / "catalog.yaml"]).hooks
+        hooks.give_threads(1)
         assert torch.get_num_threads() == 1
+        torch.set_num_threads(3)  # a step that set its own count (the map stage sets one thread)
+        hooks.give_threads(0)  # the next step of the same process gets the default back
+        assert torch.get_num_threads() == before
     finally:
         torch.set_num_threads(before)
 

@@ -56,10 +56,11 @@ class FileHashCache:
         return digest
 
     def files_hash(self, paths: list[Path]) -> str:
-        """One hash over the contents (and names) of all ``paths``; missing files hash as 'missing'."""
-        parts = []
-        for path in sorted(Path(p) for p in paths):
-            parts.append([str(path), self.file_hash(path) if path.is_file() else "missing"])
+        """One hash over the contents and file names of all ``paths``; missing files hash as 'missing'.
+
+        The folder is left out on purpose: a moved checkout, a git worktree or a weight file copied
+        elsewhere is the same input, so it must not make the step's outputs stale."""
+        parts = sorted([Path(p).name, self.file_hash(Path(p)) if Path(p).is_file() else "missing"] for p in paths)
         return stable_hash(parts)
 
     def flush(self) -> None:

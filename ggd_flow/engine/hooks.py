@@ -13,8 +13,10 @@ domain comes from the module the catalog names (``pipeline:``, default ``stages`
     made absolute against ``folder``, the folder of the catalog file that declares it. Without
     it, entries are taken as they are.
 ``set_threads(count) -> None`` (optional)
-    Called before a step runs when the engine gives that step ``count`` > 0 threads (one dask
-    worker among several on a machine); the pipeline hands them to its libraries (torch).
+    Called before every step: ``count`` > 0 threads when the engine gives the step a share of the
+    cores (one dask worker among several on a machine), 0 for the libraries' own default. The
+    pipeline hands them to its libraries (torch), so a step that changed its thread count for
+    itself does not leave it to the next step of the same process.
 ``check_parameters(params, subtrees) -> [(dotted key, message)]`` (optional)
     The values under ``subtrees`` (a stage's declared parameters) of one sequence's resolved
     ``params`` that break their declaration, each with a one-line message naming the key, the
@@ -60,9 +62,9 @@ class PipelineHooks:
         return checked
 
     def give_threads(self, count: int) -> None:
-        """Hand ``count`` threads to the pipeline's libraries (nothing when 0 or without a hook)."""
-        if count > 0 and self.set_threads is not None:
-            self.set_threads(count)
+        """Hand ``count`` threads to the pipeline's libraries (0: their default; nothing without a hook)."""
+        if self.set_threads is not None:
+            self.set_threads(max(0, count))
 
 
 @functools.cache

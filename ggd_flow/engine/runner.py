@@ -28,6 +28,7 @@ from typing import Any, Iterable
 from ggd_flow import __version__
 from ggd_flow.engine.catalog import Catalog, CatalogSpec, lookup, parameter_sources
 from ggd_flow.engine.fingerprint import FileHashCache, stable_hash
+from ggd_flow.engine.memory import keep_freed_memory
 from ggd_flow.engine.stage import InputRef, Stage, StepContext, manifest_file, run_command
 from ggd_flow.errors import CatalogError, GGDError, InputDataError, MissingInputError, NotImplementedStageError
 
@@ -358,6 +359,7 @@ class Pipeline:
         temps = {name: final.parent / f".tmp-{token}.{final.name}" for name, final in finals.items()}
         ctx = self.context(key, temps, threads)
         self.catalog.hooks.give_threads(threads)
+        keep_freed_memory()  # per process: a dask worker runs steps too
         memory = _PeakMemory()
         started = time.time()
         try:
