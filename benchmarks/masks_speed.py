@@ -21,7 +21,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from features import best_seconds  # noqa: E402  (benchmarks/features.py: fastest of repeats)
 from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream  # noqa: E402
 from ggd_flow.motion.infer import InferenceOptions, load_gmm, load_refiner, predict_sequence  # noqa: E402
 from ggd_flow.motion.masks import MasksConfig  # noqa: E402
@@ -72,13 +74,7 @@ def full_path(model: GMM, features: torch.Tensor, cues: torch.Tensor, refiner: M
 def matmul_seconds(repeats: int) -> float:
     """Fastest 1024^3 float32 matmul on the same threads: the reference the rows are divided by."""
     a, b = torch.rand(1024, 1024), torch.rand(1024, 1024)
-    a @ b
-    best = float("inf")
-    for _ in range(repeats):
-        began = time.perf_counter()
-        a @ b
-        best = min(best, time.perf_counter() - began)
-    return best
+    return best_seconds(lambda: a @ b, repeats, "wall")
 
 
 def main() -> None:

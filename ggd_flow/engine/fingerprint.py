@@ -60,7 +60,8 @@ class FileHashCache:
 
         The folder is left out on purpose: a moved checkout, a git worktree or a weight file copied
         elsewhere is the same input, so it must not make the step's outputs stale."""
-        parts = sorted([Path(p).name, self.file_hash(Path(p)) if Path(p).is_file() else "missing"] for p in paths)
+        files = [Path(p) for p in paths]
+        parts = sorted([path.name, self.file_hash(path) if path.is_file() else "missing"] for path in files)
         return stable_hash(parts)
 
     def flush(self) -> None:
