@@ -148,6 +148,7 @@ params:
     dilation_radius: 2       # disk radius (pixels) for dilating the Otsu mask
     queue_padding: first     # the GMM's queue before frame 0: first (frame 0, then with frame 1's cue) | zeros (as trained; docs/gmm.md)
     refiner_reach: 7         # the refined mask stays within this many pixels of the GMM's own mask (null: unconstrained)
+    refiner_regions: true    # keep each region of the refined mask that reaches into that support whole; false: only its pixels within the reach
   tracking:                  # masked dense bundle adjustment (ggd_flow.tracking.config.TrackingConfig, docs/tracking.md)
     masks: gmm               # dynamic mask M: gmm (masks stage) | gt (ground truth) | none
     static_weight: mask      # S from M: mask (S = 1 - M, the paper's) | prob (S = 1 - prob, soft; gmm only)

@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from features import best_seconds  # noqa: E402  (benchmarks/features.py: fastest of repeats)
+from ggd_flow.engine.memory import keep_freed_memory  # noqa: E402
 from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream  # noqa: E402
 from ggd_flow.motion.infer import InferenceOptions, load_gmm, load_refiner, predict_sequence  # noqa: E402
 from ggd_flow.motion.masks import MasksConfig  # noqa: E402
@@ -85,6 +86,7 @@ def main() -> None:
     parser.add_argument("--model", default=None, help="a GMM checkpoint (default: a fresh default-config model)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    keep_freed_memory()  # the allocator setting every pipeline step runs under
     torch.manual_seed(0)
     checkpoint = torch.load(args.model, map_location="cpu", weights_only=True) if args.model else None
     model = load_gmm(checkpoint, args.model) if checkpoint else GMM(GMMConfig(queue_length=12)).eval()

@@ -1,12 +1,14 @@
 """Tracking quality: ATE (Sim(3)-aligned) per sequence and mask source, as a markdown table.
 
     .venv/bin/python benchmarks/tracking_quality.py [--data-dir data/tracking] [--seq NAME ...] [--variants ...]
+        [--masks-params masks.queue_padding=zeros ...]
 
 Runs the pipeline up to the masks on catalogs/tracking.yaml (cached), then tracks every sequence with
 each variant (the catalog's tracking parameters with one change) through the same library call the
 track stage makes, and scores it with the evaluate stage's ATE. Rows say which sequences chose the
 settings (validation) and which did not (test). The rows also go to ``DATA/07_eval/ablations/tracking.parquet``,
-which the report shows.
+which the report shows. ``--masks-params`` runs the masks stage with other settings (use a data directory
+of its own for each: the masks are cached per directory).
 """
 
 from __future__ import annotations
@@ -35,7 +37,8 @@ from ggd_flow.tracking.inputs import prior_depth_frames, static_weight_frames  #
 from ggd_flow.tracking.tracker import track_sequence  # noqa: E402
 
 CATALOG = ROOT / "catalogs" / "tracking.yaml"
-ROLES = {"toy_walker": "validation", "toy_crowd": "validation", "tum_desk": "real", "composite_one": "real", "composite_crowd": "real"}
+ROLES = {"toy_walker": "validation", "toy_crowd": "validation", "tum_desk": "real", "composite_one": "real", "composite_crowd": "real",
+         **{f"crowd_val_{seed}": "validation" for seed in (1, 2, 3)}}
 VARIANTS = {
     "gmm": {},
     "gt": {"masks": "gt"},
@@ -71,20 +74,27 @@ def track_one(catalog, seq: str, overrides: dict) -> dict | None:
 
 
 SHARED = ROOT.parent / "shared" / "data"
-COMPOSITES = {"composite_one": ("1", "0.12"), "composite_crowd": ("3", "0.4")}
-"""Objects and coverage of each DAVIS-on-TUM composite (the commands in catalogs/composites.yaml)."""
+COMPOSITES = {
+    "composite_one": ["--objects", "1", "--coverage", "0.12"],
+    "composite_crowd": ["--objects", "3", "--coverage", "0.4"],
+    **{f"crowd_val_{seed}": ["--objects", "3", "--coverage", "0.4", "--seed", str(seed), "--sequences", "soapbox,blackswan,libby"]
+       for seed in (1, 2, 3)},
+}
+"""The ``ggd-flow composite`` options of each DAVIS-on-TUM composite (as in catalogs/composites.yaml). The
+validation crowds take their objects from the motion model's DAVIS validation sequences, none of them the
+test composites' (breakdance, dog)."""
 
 
 def ensure_composites(seqs: list[str]) -> None:
     """Write the composites the catalog names but the data folder lacks (they are not made by ingest)."""
-    for name, (objects, coverage) in COMPOSITES.items():
+    for name, options in COMPOSITES.items():
         folder = ROOT / "data" / "01_raw" / "composites" / name
         if name not in seqs or folder.is_dir():
             continue
         if not SHARED.is_dir():
             sys.exit(f"{name} needs ../shared (the TUM excerpt and DAVIS 2016) to be written; run with --seq to leave it out")
         subprocess.run([sys.executable, "-m", "ggd_flow.cli", "composite", str(folder), "--background", str(SHARED / "tum" / "fr2_desk_20"),
-                        "--davis", str(SHARED / "davis2016"), "--objects", objects, "--coverage", coverage], check=True, cwd=ROOT)
+                        "--davis", str(SHARED / "davis2016"), *options], check=True, cwd=ROOT)
 
 
 def main() -> int:
@@ -92,12 +102,15 @@ def main() -> int:
     parser.add_argument("--data-dir", default=str(ROOT / "data" / "tracking"))
     parser.add_argument("--seq", nargs="*", help="sequences (default: all of catalogs/tracking.yaml)")
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--masks-params", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="masks stage settings for this run (e.g. masks.refiner_reach=null)")
     args = parser.parse_args()
     seq_args = [a for s in (args.seq or []) for a in ("--seq", s)]
+    param_args = [a for p in args.masks_params for a in ("--params", p)]
     ensure_composites(args.seq or list(COMPOSITES))
     subprocess.run([sys.executable, "-m", "ggd_flow.cli", "--catalog", str(CATALOG), "--data-dir", args.data_dir, "run",
-                    "--stage", "masks", *seq_args], check=True, cwd=ROOT)
-    catalog = load_catalog([ROOT / "catalog.yaml", CATALOG], [], Path(args.data_dir))
+                    "--stage", "masks", *seq_args, *param_args], check=True, cwd=ROOT)
+    catalog = load_catalog([ROOT / "catalog.yaml", CATALOG], args.masks_params, Path(args.data_dir))
     seqs = args.seq or list(catalog.sequences)
     print("\n| sequence | role | " + " | ".join(f"{v}: ATE cm (std) / % path" for v in args.variants) + " | keyframes | frames/s |")
     print("|---|---|" + "---|" * len(args.variants) + "---|---|")

@@ -5,8 +5,9 @@ on frames <= t only. Writes ``04_masks/{seq}.zarr``: ``prob`` ``[N, H, W]`` floa
 upsampling of the patch logits, the model's pixel refiner if it has one (with its memory input:
 its own output of frame t-1 moved by the flow of frame t), sigmoid) and ``mask``
 ``[N, H, W]`` bool (Otsu per frame, empty when nothing moves, disk dilation of radius
-``masks.dilation_radius``, kept within ``masks.refiner_reach`` of the GMM's own mask), at the size
-and in the order of ``frames.zarr``. ``masks.queue_padding`` says what the queue holds before frame 0.
+``masks.dilation_radius``, kept within ``masks.refiner_reach`` of the GMM's own mask, or with
+``masks.refiner_regions`` each region that reaches into it whole), at the size and in the order of
+``frames.zarr``. ``masks.queue_padding`` says what the queue holds before frame 0.
 
 ``masks.model: shipped`` uses ``ggd_flow/motion/weights/gmm_<backbone>.pt``, whose content is in the
 fingerprint, so retraining the shipped model re-runs the stage.

@@ -94,7 +94,7 @@ def test_masks_artifact_matches_frames(trained):
     attrs = dict(masks.attrs)
     assert attrs["queue_length"] == 3 and attrs["model"] == "trained" and len(attrs["model_sha256"]) == 64
     assert attrs["dilation_radius"] == 2 and attrs["causal"] is True and attrs["pixel_refiner"] is True
-    assert attrs["queue_padding"] == "first" and attrs["refiner_reach"] == 7  # the catalog's start-of-sequence settings
+    assert attrs["queue_padding"] == "first" and attrs["refiner_reach"] == 7 and attrs["refiner_regions"]  # the catalog's start settings
     assert attrs["threshold_rule"] == describe_rule()  # derived from the post-processing constants
 
 

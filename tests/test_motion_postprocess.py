@@ -15,6 +15,7 @@ from ggd_flow.motion.postprocess import (
     describe_rule,
     otsu_split,
     otsu_threshold,
+    regions_touching,
 )
 
 
@@ -102,3 +103,19 @@ def test_classical_prob_is_linear_in_cue_units_and_clipped():
     assert classical_motion_prob(residual, half_cue=0.5)[0, 1] == pytest.approx(0.5)
     with pytest.raises(AssertionError, match="residual"):
         classical_motion_prob(residual[..., 0])
+
+
+def test_regions_touching_keeps_whole_8_connected_regions_with_a_seed():
+    mask = np.zeros((7, 9), bool)
+    mask[0:2, 0:2] = True  # seeded
+    mask[2, 2] = True  # joined to it diagonally only
+    mask[5:7, 6:9] = True  # no seed
+    seeds = np.zeros_like(mask)
+    seeds[0, 0] = seeds[4, 4] = True  # one inside a region, one on the background
+    kept = regions_touching(mask, seeds)
+    expected = np.zeros_like(mask)
+    expected[0:2, 0:2] = expected[2, 2] = True
+    np.testing.assert_array_equal(kept, expected)
+    assert not regions_touching(np.zeros_like(mask), seeds).any()
+    with pytest.raises(AssertionError, match="must be one"):
+        regions_touching(mask, seeds[:, :3])

@@ -140,10 +140,32 @@ def test_refiner_reach_empties_a_frame_the_gmm_finds_static():
     assert not any(p.mask.any() for p in near)
 
 
+def test_refiner_regions_keep_a_grown_region_whole_and_drop_new_ones():
+    """regions=True: the refined mask's region that reaches into the support is kept whole (here it runs
+    far beyond the reach), a region of the refiner's own (the far corner) is still dropped."""
+    logits = torch.full(GRID, -8.0)
+    logits[1, 1] = 8.0  # the GMM marks pixels 7..13 x 7..13
+    offset = torch.zeros(HW)
+    offset[7:14, 7:28] = 40.0  # the refiner extends that region 14 pixels to the right, past a reach of 3
+    offset[20:28, 28:35] = 40.0  # and adds a region of its own
+    gmm, refiner = FixedGMM(logits), OffsetRefiner(offset)
+    free = list(predict_sequence(gmm, FEATURES, None, HW, 0, refiner))
+    grown = list(predict_sequence(gmm, FEATURES, None, HW, 0, OffsetRefiner(offset),
+                                  options=InferenceOptions(refiner_reach=3, refiner_regions=True)))
+    near = list(predict_sequence(gmm, FEATURES, None, HW, 0, OffsetRefiner(offset),
+                                 options=InferenceOptions(refiner_reach=3)))
+    for unconstrained, regions, pixels in zip(free, grown, near):
+        assert unconstrained.mask[7:14, 7:28].all() and unconstrained.mask[20:28, 28:35].all()
+        assert regions.mask[7:14, 7:28].all() and not regions.mask[20:28, 28:35].any()
+        assert not pixels.mask[7:14, 20:28].any()  # pixel reach: cut 3 pixels past the GMM's mask
+        np.testing.assert_array_equal(regions.mask[:, :28], unconstrained.mask[:, :28])
+
+
 def test_masks_settings_are_checked_and_become_inference_options():
     config = MasksConfig.from_params({"queue_padding": "zeros", "refiner_reach": None})
-    assert config.inference_options() == InferenceOptions(queue_padding="zeros", refiner_reach=None)
-    assert MasksConfig().inference_options() == InferenceOptions(queue_padding="first", refiner_reach=7)
+    assert config.inference_options() == InferenceOptions(queue_padding="zeros", refiner_reach=None, refiner_regions=True)
+    assert MasksConfig().inference_options() == InferenceOptions(queue_padding="first", refiner_reach=7, refiner_regions=True)
+    assert not MasksConfig(refiner_regions=False).inference_options().refiner_regions
     with pytest.raises(CatalogError, match=r"masks.queue_padding is 'last'; use one of \['zeros', 'first'\]"):
         MasksConfig(queue_padding="last")
     with pytest.raises(CatalogError, match="masks.refiner_reach is -2"):

@@ -103,6 +103,24 @@ def test_gradcheck_through_every_input():
     assert torch.autograd.gradcheck(refiner, (logits, residual, rgb, previous))
 
 
+def test_forward_is_the_plain_layer_definition():
+    """The channels-last, in-place forward equals the layers applied one by one on NCHW tensors."""
+    torch.manual_seed(1)
+    refiner = MaskRefiner(RefinerConfig()).eval()
+    torch.nn.init.normal_(refiner.out.weight)
+    logits, residual, rgb = torch.randn(2, 1, 20, 23), torch.randn(2, 2, 20, 23) * 3, torch.rand(2, 3, 20, 23)
+    x = refiner.inputs(logits, residual, rgb)
+    hidden = torch.relu(torch.nn.functional.conv2d(x, refiner.inp.weight, refiner.inp.bias, padding=1))
+    for block, dilation in zip(refiner.blocks, refiner.config.dilations):
+        hidden = hidden + torch.relu(torch.nn.functional.conv2d(hidden, block.weight, block.bias, padding=dilation,
+                                                                dilation=dilation))
+    expected = logits + torch.nn.functional.conv2d(hidden, refiner.out.weight, refiner.out.bias)
+    with torch.no_grad():
+        out = refiner(logits, residual, rgb)
+    assert out.shape == (2, 1, 20, 23) and out.dtype == torch.float32
+    assert torch.allclose(out, expected, atol=1e-5)
+
+
 def test_warp_moves_the_previous_map_with_the_flow():
     previous = torch.zeros(1, 1, 12, 16)
     previous[0, 0, 4:7, 5:9] = 1.0

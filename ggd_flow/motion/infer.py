@@ -21,7 +21,7 @@ from ggd_flow.errors import GGDError, InputDataError
 from ggd_flow.metrics.masks import dilate, jaccard
 from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits, upsample_logits
 from ggd_flow.motion.masks import QUEUE_PADDINGS
-from ggd_flow.motion.postprocess import binarize, moving_threshold
+from ggd_flow.motion.postprocess import binarize, moving_threshold, regions_touching
 from ggd_flow.motion.refine import MaskRefiner, RefinerConfig, memory_input, pixel_inputs
 from ggd_flow.motion.train import CHECKPOINT_FORMAT
 from ggd_flow.motion.training_data import TrainingSequence
@@ -81,6 +81,10 @@ class InferenceOptions:
     """Pixels: the refined mask is limited to the GMM's own mask (its upsampled probability through
     Otsu and the nothing-moves rule) dilated by this much, so a frame the GMM finds static stays
     empty and the refiner moves outlines without adding regions; None: the refiner is unconstrained."""
+    refiner_regions: bool = False
+    """With a reach: keep every connected region of the refined mask that reaches into that support
+    whole, so the refiner may grow a region the GMM found out to the object's outline (a large mover
+    the patch grid covers only in part) but still adds no region of its own."""
 
     def __post_init__(self) -> None:
         if self.queue_padding not in QUEUE_PADDINGS:
@@ -158,7 +162,9 @@ def predict_sequence(
         previous = probability[:, None]
         prob = probability[0].numpy()
         mask = binarize(prob, dilation_radius)
-        yield FramePrediction(prob, mask if support is None else mask & support)
+        if support is not None:
+            mask = regions_touching(mask, support) if options.refiner_regions else mask & support
+        yield FramePrediction(prob, mask)
 
 
 def load_for_features(checkpoint: dict, source: str, feature_attrs: Mapping, feature_dim: int) -> tuple[GMM, MaskRefiner | None]:

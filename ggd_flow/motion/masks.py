@@ -48,6 +48,11 @@ class MasksConfig:
     """Pixels: the pixel refiner's mask is kept within the GMM's own mask (Otsu and the nothing-moves
     rule on the GMM's probability) dilated by this much, so the refiner moves outlines but adds no
     regions and a frame the GMM finds static stays empty; null: unconstrained (before issue 18)."""
+    refiner_regions: bool = True
+    """With a reach: keep each connected region of the refined mask that reaches into the GMM's mask
+    (dilated by the reach) whole, instead of only its pixels within the reach: large movers the patch
+    grid covers only in part keep their whole outline (validation crowds: ATE 4.28 -> 3.70 cm), the
+    refiner still adds no region of its own (docs/gmm.md, "Static scenes and the start")."""
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_CHOICES:
@@ -62,7 +67,8 @@ class MasksConfig:
         """These settings as the inference path's options (imports torch: not while planning)."""
         from ggd_flow.motion.infer import InferenceOptions
 
-        return InferenceOptions(queue_padding=self.queue_padding, refiner_reach=self.refiner_reach)
+        return InferenceOptions(queue_padding=self.queue_padding, refiner_reach=self.refiner_reach,
+                                refiner_regions=self.refiner_regions)
 
     @classmethod
     def from_params(cls, params: dict) -> "MasksConfig":
@@ -107,5 +113,6 @@ def mask_attributes(config: MasksConfig, model_file: Path, model_sha256: str, ch
         "dilation_radius": config.dilation_radius,
         "queue_padding": config.queue_padding,
         "refiner_reach": config.refiner_reach if refiner is not None else None,
+        "refiner_regions": bool(config.refiner_regions and refiner is not None and config.refiner_reach is not None),
         "causal": True,
     }

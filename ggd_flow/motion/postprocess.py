@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ggd_flow.metrics.masks import dilate
@@ -99,6 +100,21 @@ def nothing_moves(prob: np.ndarray, config: BinarizeConfig = BinarizeConfig()) -
     """Whether :func:`binarize` gives ``prob: [H, W]`` an empty mask by the nothing-moves rule."""
     assert prob.ndim == 2, f"probability map must be [H, W], got shape {prob.shape}"
     return moving_threshold(prob, config) is None
+
+
+def regions_touching(
+    mask: np.ndarray,  # [H, W] bool
+    seeds: np.ndarray,  # [H, W] bool
+) -> np.ndarray:  # [H, W] bool
+    """The connected regions of ``mask`` (8-connected) that share at least one pixel with ``seeds``, whole."""
+    assert mask.shape == seeds.shape and mask.ndim == 2, f"mask {mask.shape} and seeds {seeds.shape} must be one [H, W]"
+    count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    if count <= 1:
+        return mask.copy()
+    touched = np.zeros(count, bool)
+    touched[labels[mask & seeds]] = True
+    touched[0] = False  # the background label
+    return touched[labels]
 
 
 def classical_motion_prob(residual: np.ndarray, half_cue: float = 0.5) -> np.ndarray:

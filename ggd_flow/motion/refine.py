@@ -105,7 +105,8 @@ def encode_residual(residual: torch.Tensor) -> torch.Tensor:
     """``residual: [B, 2, H, W]`` cue units -> ``[B, 3, H, W]``: ``sign(r) log(1 + |r|)`` and the
     magnitude over the frame's mean magnitude (a fast camera's leftover is not a mover); the
     refiner's constants of :mod:`ggd_flow.motion.cue_encoding`."""
-    magnitude = residual.norm(dim=1, keepdim=True)
+    # Not ``norm(dim=1)``: torch's reduction over a 2-long channel axis of NCHW is 30x slower.
+    magnitude = residual.square().sum(dim=1, keepdim=True).sqrt_()
     relative = relative_to_frame(magnitude, magnitude, (2, 3), REFINER_FRAME_FLOOR)
     return torch.cat([signed_log(residual), relative], dim=1)
 
@@ -152,10 +153,11 @@ class MaskRefiner(nn.Module):
         rgb: torch.Tensor | None = None,  # [B, 3, H, W] frame, RGB in [0, 1]
         previous: torch.Tensor | None = None,  # [B, 1, H, W] own probability of frame t-1, warped to t
     ) -> torch.Tensor:  # [B, 1, H, W] refined logits
-        x = self.inputs(logits, residual, rgb, previous)
-        hidden = F.relu(self.inp(x))
+        # Channels-last: oneDNN runs these 16-channel convolutions about 1.3x faster than on NCHW.
+        x = self.inputs(logits, residual, rgb, previous).contiguous(memory_format=torch.channels_last)
+        hidden = F.relu_(self.inp(x))
         for block in self.blocks:
-            hidden = hidden + F.relu(block(hidden))
+            hidden = hidden + F.relu_(block(hidden))
         return logits + self.out(hidden)
 
 
