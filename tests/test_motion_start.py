@@ -170,3 +170,5 @@ def test_masks_settings_are_checked_and_become_inference_options():
         MasksConfig(queue_padding="last")
     with pytest.raises(CatalogError, match="masks.refiner_reach is -2"):
         MasksConfig(refiner_reach=-2)
+    with pytest.raises(CatalogError, match="masks.refiner_regions is 'yes'; use true or false"):
+        MasksConfig.from_params({"refiner_regions": "yes"})

@@ -52,7 +52,7 @@ class MasksConfig:
     """With a reach: keep each connected region of the refined mask that reaches into the GMM's mask
     (dilated by the reach) whole, instead of only its pixels within the reach: large movers the patch
     grid covers only in part keep their whole outline (validation crowds: ATE 4.28 -> 3.70 cm), the
-    refiner still adds no region of its own (docs/gmm.md, "Static scenes and the start")."""
+    refiner still adds no region of its own (docs/gmm.md, "Crowds from the first frame")."""
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_CHOICES:
@@ -62,6 +62,8 @@ class MasksConfig:
             raise CatalogError(f"masks.queue_padding is {self.queue_padding!r}; use one of {list(QUEUE_PADDINGS)}")
         if self.refiner_reach is not None:
             check_dilation_radius(self.refiner_reach, "masks.refiner_reach")
+        if not isinstance(self.refiner_regions, bool):
+            raise CatalogError(f"masks.refiner_regions is {self.refiner_regions!r}; use true or false")
 
     def inference_options(self) -> "InferenceOptions":
         """These settings as the inference path's options (imports torch: not while planning)."""
