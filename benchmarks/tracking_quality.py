@@ -37,8 +37,10 @@ from ggd_flow.tracking.inputs import prior_depth_frames, static_weight_frames  #
 from ggd_flow.tracking.tracker import track_sequence  # noqa: E402
 
 CATALOG = ROOT / "catalogs" / "tracking.yaml"
+CROWD_VALIDATION_SEEDS = (1, 2, 3)
+"""Seeds of the validation crowds ``crowd_val_{seed}`` (catalogs/tracking.yaml)."""
 ROLES = {"toy_walker": "validation", "toy_crowd": "validation", "tum_desk": "real", "composite_one": "real", "composite_crowd": "real",
-         **{f"crowd_val_{seed}": "validation" for seed in (1, 2, 3)}}
+         **{f"crowd_val_{seed}": "validation" for seed in CROWD_VALIDATION_SEEDS}}
 VARIANTS = {
     "gmm": {},
     "gt": {"masks": "gt"},
@@ -78,7 +80,7 @@ COMPOSITES = {
     "composite_one": ["--objects", "1", "--coverage", "0.12"],
     "composite_crowd": ["--objects", "3", "--coverage", "0.4"],
     **{f"crowd_val_{seed}": ["--objects", "3", "--coverage", "0.4", "--seed", str(seed), "--sequences", "soapbox,blackswan,libby"]
-       for seed in (1, 2, 3)},
+       for seed in CROWD_VALIDATION_SEEDS},
 }
 """The ``ggd-flow composite`` options of each DAVIS-on-TUM composite (as in catalogs/composites.yaml). The
 validation crowds take their objects from the motion model's DAVIS validation sequences, none of them the

@@ -109,8 +109,6 @@ def regions_touching(
     """The connected regions of ``mask`` (8-connected) that share at least one pixel with ``seeds``, whole."""
     assert mask.shape == seeds.shape and mask.ndim == 2, f"mask {mask.shape} and seeds {seeds.shape} must be one [H, W]"
     count, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
-    if count <= 1:
-        return mask.copy()
     touched = np.zeros(count, bool)
     touched[labels[mask & seeds]] = True
     touched[0] = False  # the background label
