@@ -218,7 +218,7 @@ params:
     lr_uncertainty: 0.001    #   the uncertainty MLP
     seed: 0                  # seed of sampling, view order and the MLP's initial weights
     device: cpu              # cpu | cuda (gsplat's rasteriser on CUDA when installed)
-    threads: 0               # torch threads (0: one, the fastest for the CPU rasteriser)
+    threads: 0               # torch threads (0: one per core given to this worker)
   evaluate:
     align: sim3              # Umeyama alignment before ATE: sim3 (monocular: the scale is arbitrary) | se3 | none
     max_time_difference: 0.01  # seconds; evo's default for matching estimate and ground-truth timestamps

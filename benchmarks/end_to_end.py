@@ -1,6 +1,6 @@
 """The whole method end to end: wall time and peak memory of every stage, from raw frames to the report.
 
-    .venv/bin/python benchmarks/end_to_end.py [--cases toy 900 dask] [--data-dir data/end_to_end]
+    .venv/bin/python benchmarks/end_to_end.py [--cases toy 900 dask] [--data-dir data/end_to_end] [--params KEY=VALUE ...]
 
 Cases (each in its own data directory under --data-dir, run from scratch unless already cached there):
 
@@ -11,13 +11,17 @@ Cases (each in its own data directory under --data-dir, run from scratch unless 
 
 Per case it prints the total wall time of the run and a table per stage: the sum of the steps' wall times,
 the largest peak resident memory of a step (from the manifests), and the goals of issue 16 (toy catalog < 5 min,
-900 frames < 30 min, peak memory < 4 GiB).
+900 frames < 30 min, peak memory < 4 GiB). ``--params`` passes parameter overrides to every run (to time a setting
+against the defaults). This machine's speed drifts by up to 2x within hours, so the benchmark also times a
+1024^3 float32 matmul on one thread before and after the runs: compare wall times only between runs whose
+reference agrees, or run the previous version right before (docs/performance.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 import time
@@ -41,12 +45,31 @@ def stage_table(data_dir: Path) -> dict[str, tuple[float, float, int]]:
     return table
 
 
+def matmul_ms(repeats: int = 20) -> float:
+    """Median of ``repeats`` 1024^3 float32 matmuls on one thread: the machine's speed right now."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    a, b = torch.rand(1024, 1024), torch.rand(1024, 1024)
+    a @ b
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - started)
+    torch.set_num_threads(threads)
+    return 1000 * statistics.median(times)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--data-dir", type=Path, default=ROOT / "data" / "end_to_end")
+    parser.add_argument("--params", nargs="+", default=[], metavar="KEY=VALUE", help="parameter overrides for every run")
     args = parser.parse_args()
-    command = [str(ROOT / ".venv" / "bin" / "ggd-flow")]
+    command = [str(ROOT / ".venv" / "bin" / "ggd-flow")] + [f"--params={override}" for override in args.params]
+    reference_before = matmul_ms()
     for case in args.cases:
         catalogs, selection, goal = CASES[case]
         data_dir = args.data_dir / case
@@ -60,6 +83,8 @@ def main() -> int:
         print("|---|---|---|---|")
         for stage, (stage_wall, peak, steps) in table.items():
             print(f"| {stage} | {steps} | {stage_wall:.0f} | {peak:.0f} |")
+    print(f"\nreference: 1024^3 float32 matmul, one thread, median of 20: {reference_before:.1f} ms before the runs, "
+          f"{matmul_ms():.1f} ms after")
     return 0
 
 

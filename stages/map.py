@@ -39,7 +39,8 @@ def run(ctx: StepContext) -> dict:
     from ggd_flow.zarr_arrays import create_zarr_array
 
     config = MappingConfig.from_params(dict(ctx.param("mapping")))
-    torch.set_num_threads(config.threads or 1)  # one thread is fastest for the CPU rasteriser (docs/mapping.md)
+    if config.threads:  # 0 keeps the worker's share, which the engine's thread hook has set
+        torch.set_num_threads(config.threads)
     frames = ctx.load("frames")  # [N, H, W, 3] uint8, lazy
     count, height, width = frames.shape[:3]
     index = ctx.load("frames_index")

@@ -81,7 +81,7 @@ def test_thread_hook_sets_torch_threads():
         hooks = load_catalog([ROOT / "catalog.yaml"]).hooks
         hooks.give_threads(1)
         assert torch.get_num_threads() == 1
-        torch.set_num_threads(3)  # a step that set its own count (the map stage sets one thread)
+        torch.set_num_threads(3)  # a step that set its own count (e.g. mapping.threads=3)
         hooks.give_threads(0)  # the next step of the same process gets the default back
         assert torch.get_num_threads() == before
     finally:

@@ -57,6 +57,17 @@ def test_same_seed_gives_identical_bytes_and_other_seed_differs(frames):
     assert np.abs(other.rgb.astype(int) - frames[0].rgb).mean() > 10
 
 
+def test_frames_rendered_on_threads_are_the_same_frames_in_order(frames):
+    threaded = list(generate(CONFIG, workers=3))
+    assert [f.index for f in threaded] == list(range(40))
+    for one, other in zip(frames, threaded):
+        for field in ("rgb", "depth", "mask", "object_ids", "pose", "mover_speeds", "mover_poses"):
+            assert getattr(one, field).tobytes() == getattr(other, field).tobytes(), f"frame {one.index}: {field}"
+    assert [f.index for f in islice(generate(CONFIG, workers=2), 5)] == list(range(5))  # a consumer may stop early
+    with pytest.raises(AssertionError, match="workers"):
+        next(generate(CONFIG, workers=0))
+
+
 def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """image [H, W, C] float at uv [N, 2] (all inside) -> [N, C]."""
     x0 = np.floor(uv[:, 0]).astype(int)

@@ -114,8 +114,8 @@ def test_rewrite_replaces_an_older_toy_sequence(tmp_path):
 
 
 def test_interrupted_write_leaves_no_complete_looking_folder(tmp_path, monkeypatch):
-    def failing_generate(config):
-        for frame in generate(config):
+    def failing_generate(config, **options):
+        for frame in generate(config, **options):
             if frame.index == 2:
                 raise KeyboardInterrupt
             yield frame

@@ -64,17 +64,19 @@ def is_current(folder: Path, config: ToyConfig) -> bool:
     return read_stamp(folder) == stamp(config)
 
 
-def ensure_toy_sequence(folder: Path, config: ToyConfig) -> Path:
-    """``folder`` holding the toy sequence ``config``: generated there unless its stamp already matches."""
+def ensure_toy_sequence(folder: Path, config: ToyConfig, workers: int = 1) -> Path:
+    """``folder`` holding the toy sequence ``config``: generated there (on ``workers`` threads) unless its stamp
+    already matches."""
     folder = Path(folder)
     if not is_current(folder, config):
         log.info("generating toy sequence into %s", folder)
-        write_toy_sequence(folder, config)
+        write_toy_sequence(folder, config, workers)
     return folder
 
 
-def write_toy_sequence(out_dir: Path, config: ToyConfig) -> Path:
-    """Generate ``config`` into ``out_dir`` (replacing an older toy sequence there) and return ``out_dir``.
+def write_toy_sequence(out_dir: Path, config: ToyConfig, workers: int = 1) -> Path:
+    """Generate ``config`` into ``out_dir`` (replacing an older toy sequence there; frames rendered on ``workers``
+    threads, the same bytes) and return ``out_dir``.
 
     Raises ``InputDataError`` when ``out_dir`` exists and holds something other than a toy sequence.
     """
@@ -86,7 +88,7 @@ def write_toy_sequence(out_dir: Path, config: ToyConfig) -> Path:
     partial = out_dir.with_name(f".{out_dir.name}.partial-{os.getpid()}")
     shutil.rmtree(partial, ignore_errors=True)
     try:
-        _write_contents(partial, config)
+        _write_contents(partial, config, workers)
         swap_into_place(partial, out_dir)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
@@ -105,11 +107,11 @@ def swap_into_place(partial: Path, out_dir: Path) -> None:
         partial.rename(out_dir)
 
 
-def _write_contents(folder: Path, config: ToyConfig) -> None:
+def _write_contents(folder: Path, config: ToyConfig, workers: int) -> None:
     for sub in ("rgb", "depth", "masks", "instances"):
         (folder / sub).mkdir(parents=True)
     list_rows, poses, mover_rows = [], [], []
-    for frame in generate(config):
+    for frame in generate(config, workers=workers):
         name = f"{frame.timestamp:.6f}.png"
         _write_png(folder / "rgb" / name, np.ascontiguousarray(frame.rgb[:, :, ::-1]))
         _write_png(folder / "depth" / name, depth_to_tum_png(frame.depth))

@@ -93,7 +93,7 @@ class MappingConfig:
     device: str = "cpu"
     """cpu | cuda (on CUDA with gsplat installed, gsplat's rasteriser is used)."""
     threads: int = 0
-    """torch threads (0: one; the CPU rasteriser is fastest on one thread, docs/mapping.md)."""
+    """torch threads (0: the worker's share of the cores, as the other stages; docs/mapping.md, "Threads")."""
 
     def __post_init__(self):
         for key, allowed in (("masks", MASK_SOURCES), ("depth", DEPTH_SOURCES), ("device", ("cpu", "cuda"))):

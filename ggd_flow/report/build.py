@@ -30,7 +30,7 @@ from ggd_flow.report.viewer import scene_payload, scene_script
 
 ABLATION_LABELS = {
     "ate_rmse_cm": "ATE [cm]", "ate_std_cm": "Std [cm]", "psnr_static_db": "PSNR↑", "ssim_static": "SSIM↑",
-    "lpips_static": "LPIPS↓", "J_mean": "J↑", "F_mean": "F↑", "fps": "frames/s",
+    "lpips_static": "LPIPS↓", "J_mean": "J↑", "F_mean": "F↑", "fps": "frames/s", "psnr_static_db_sd": "PSNR sd",
 }
 """Header labels of known ablation columns; others are shown by their column name."""
 ABLATION_KEYS = ("variant", "seq")
