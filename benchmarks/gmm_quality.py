@@ -17,9 +17,11 @@ Without ``--folds``: the fixed split below, each model scored on its as-trained 
 padding, unconstrained refiner: ``InferenceOptions()``), as the tables of docs/gmm.md that predate
 the protocol were.
 
-Needs the features, flow and gt_masks artifacts of the catalog's sequences (DAVIS + toy):
+Needs the features, flow and gt_masks artifacts of the catalog's sequences (DAVIS + toy; ``--to`` runs a
+stage and what it depends on, and flow does not need the features):
 
     ggd-flow --catalog catalogs/davis.yaml --data-dir DATA run --to flow
+    ggd-flow --catalog catalogs/davis.yaml --data-dir DATA run --to features
     nice -n 10 .venv/bin/python benchmarks/gmm_quality.py --catalog catalogs/davis.yaml --data-dir DATA \\
         --minutes 5 --out DATA/07_eval/gmm_quality
 
@@ -197,7 +199,8 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--catalog", nargs="+", default=["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"])
+    parser.add_argument("--catalog", nargs="+", action="extend", default=None,
+                        help="catalogs over catalog.yaml (repeatable; default: catalogs/davis.yaml catalogs/masks_protocol.yaml)")
     parser.add_argument("--data-dir", required=True)
     parser.add_argument("--minutes", type=float, default=5.0, help="training cap per variant")
     parser.add_argument("--steps", type=int, default=None, help="override gmm.steps")
@@ -214,7 +217,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    catalog = load_catalog([Path("catalog.yaml"), *map(Path, args.catalog)], data_dir=Path(args.data_dir))
+    catalogs = args.catalog or ["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"]
+    catalog = load_catalog([Path("catalog.yaml"), *map(Path, catalogs)], data_dir=Path(args.data_dir))
     params = catalog.params_for(None)["gmm"]
     common = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
     out_dir = Path(args.out) if args.out else None

@@ -2,7 +2,8 @@
 # validation (every masks decision was made on these) and test (reported only, never looked at while deciding).
 # Use after catalogs/davis.yaml:
 #   ggd-flow --catalog catalogs/davis.yaml --catalog catalogs/masks_protocol.yaml --data-dir DATA run --to flow
-#   .venv/bin/python benchmarks/static_masks.py --data-dir DATA
+#   ggd-flow --catalog catalogs/davis.yaml --catalog catalogs/masks_protocol.yaml --data-dir DATA run --to features
+#   .venv/bin/python benchmarks/masks_start.py --data-dir DATA --split validation
 # Toy seeds 401-402 and 501-503 are used nowhere else (no training, no tracking or mapping setting).
 extend: true
 sequences:
