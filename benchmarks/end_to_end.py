@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import subprocess
 import sys
 import time
@@ -46,20 +45,16 @@ def stage_table(data_dir: Path) -> dict[str, tuple[float, float, int]]:
 
 
 def matmul_ms(repeats: int = 20) -> float:
-    """Median of ``repeats`` 1024^3 float32 matmuls on one thread: the machine's speed right now."""
+    """Fastest of ``repeats`` 1024^3 float32 matmuls on one thread: the machine's speed right now."""
     import torch
+    from features import best_seconds  # benchmarks/features.py
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     a, b = torch.rand(1024, 1024), torch.rand(1024, 1024)
-    a @ b
-    times = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - started)
+    seconds = best_seconds(lambda: a @ b, repeats, "wall")
     torch.set_num_threads(threads)
-    return 1000 * statistics.median(times)
+    return 1000 * seconds
 
 
 def main() -> int:
@@ -83,7 +78,7 @@ def main() -> int:
         print("|---|---|---|---|")
         for stage, (stage_wall, peak, steps) in table.items():
             print(f"| {stage} | {steps} | {stage_wall:.0f} | {peak:.0f} |")
-    print(f"\nreference: 1024^3 float32 matmul, one thread, median of 20: {reference_before:.1f} ms before the runs, "
+    print(f"\nreference: 1024^3 float32 matmul, one thread, fastest of 20: {reference_before:.1f} ms before the runs, "
           f"{matmul_ms():.1f} ms after")
     return 0
 

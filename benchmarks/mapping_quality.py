@@ -55,8 +55,7 @@ def mean_and_spread(values: list[float]) -> tuple[float, float | None]:
     return statistics.fmean(values), (statistics.stdev(values) if len(values) > 1 else None)
 
 
-def psnr_text(values: list[float]) -> str:
-    mean, spread = mean_and_spread(values)
+def spread_text(mean: float, spread: float | None) -> str:
     return f"{mean:.2f}" + (f" ± {spread:.2f}" if spread is not None else "")
 
 
@@ -88,18 +87,18 @@ def main() -> int:
         cells = []
         for seq in args.seq:
             runs = [results[(name, seq, seed)] for seed in seeds]
-            psnr = [run["psnr_static_db"] for run in runs]
+            psnr, psnr_sd = mean_and_spread([run["psnr_static_db"] for run in runs])
             ssim = statistics.fmean(run["ssim_static"] for run in runs)
-            cells.append(f"{psnr_text(psnr)} / {ssim:.3f}")
-            row = {"variant": name, "seq": seq, "psnr_static_db": statistics.fmean(psnr), "ssim_static": ssim,
+            cells.append(f"{spread_text(psnr, psnr_sd)} / {ssim:.3f}")
+            row = {"variant": name, "seq": seq, "psnr_static_db": psnr, "ssim_static": ssim,
                    "map_wall_s": statistics.fmean(run["map_wall_s"] for run in runs)}
-            if len(seeds) > 1:
-                row.update(psnr_static_db_sd=statistics.stdev(psnr), seeds=len(seeds))
+            if psnr_sd is not None:
+                row.update(psnr_static_db_sd=psnr_sd, seeds=len(seeds))
             rows.append(row)
         per_seed_mean = [statistics.fmean(results[(name, seq, seed)]["psnr_static_db"] for seq in args.seq) for seed in seeds]
         mean_ssim = statistics.fmean(results[(name, seq, seed)]["ssim_static"] for seq in args.seq for seed in seeds)
         wall = statistics.fmean(results[(name, seq, seed)]["map_wall_s"] for seq in args.seq for seed in seeds)
-        print(f"| {name} | " + " | ".join(cells) + f" | {psnr_text(per_seed_mean)} / {mean_ssim:.3f} | {wall:.0f} |")
+        print(f"| {name} | " + " | ".join(cells) + f" | {spread_text(*mean_and_spread(per_seed_mean))} / {mean_ssim:.3f} | {wall:.0f} |")
     last = (variants[-1], seeds[-1])
     print(f"\nstatic pixels: {', '.join(sorted({results[(last[0], seq, last[1])]['render_mask_source'] for seq in args.seq}))} masks")
     out = save_ablation_table(args.data_dir, "mapping", pd.DataFrame(rows))

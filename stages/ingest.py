@@ -11,7 +11,6 @@ list and what was assumed for ``camera: auto``.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -93,7 +92,9 @@ def run(ctx: StepContext) -> dict:
     config = IngestConfig.from_params(ctx.params.get("ingest", {}), spec)
     if _generated(spec):
         toy = ToyConfig.from_options(spec.toy_options, where=f"catalog sequence '{ctx.seq}'")
-        workers = ctx.threads or os.cpu_count() or 1  # the worker's share of the cores, else all of them
+        from ggd_flow.engine.parallel import threads_per_worker
+
+        workers = ctx.threads or threads_per_worker(1)  # the worker's share of the cores; one process: all of them
         spec = replace(spec, path=ensure_toy_sequence(ctx.catalog.data_dir / "01_raw" / ctx.seq, toy, workers))
     paths = IngestPaths(**{name: ctx.output_path(name) for name in STAGE.outputs})
     source = open_source(spec, config.assoc_max_dt)
