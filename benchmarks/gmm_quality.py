@@ -13,6 +13,16 @@ models, with the classical baseline and the empty mask on the same sequences:
         --catalog catalogs/masks_protocol.yaml --data-dir DATA --folds 7 --minutes 4 --threads 1 \
         --variants "gmm (default)" --out DATA/07_eval/gmm_cv
 
+``--refine`` also trains each fold's pixel refiner on its frozen GMM (as the ``gmm_train`` stage does:
+the fold's training sequences, early-stopped on its validation pair) and adds a "<variant> + refiner" row,
+the masks stage's default path. ``--reuse`` loads the fold checkpoints an earlier run left in ``--out``
+(so a refiner can be added to GMMs trained before). ``--match-steps DIR`` trains each fold for the steps
+the baseline's checkpoint of that fold in DIR reached, on the same schedule, so a variant is compared
+with the baseline at equal training even when the machine is loaded (``--minutes 0``):
+
+    .venv/bin/python benchmarks/gmm_quality.py ... --folds 7 --minutes 0 --variants "cue / frame median" \
+        --match-steps DATA/07_eval/gmm_cv --out DATA/07_eval/gmm_cv_median
+
 Without ``--folds``: the fixed split below, each model scored on its as-trained path (zero queue
 padding, unconstrained refiner: ``InferenceOptions()``), as the tables of docs/gmm.md that predate
 the protocol were.
@@ -75,6 +85,8 @@ VARIANTS: dict[str, dict] = {
     "no Dice": {"lambda_dice": 0.0},
     "features only (paper)": {"use_cue": False},
     "no mask feedback": {"mask_feedback": False},
+    # the floor is the refiner's REFINER_FRAME_FLOOR (0.05 cue units), not tuned
+    "cue / frame median": {"cue_median_floor": 0.05},
 }
 """Variant name -> overrides of the catalog's ``gmm:`` block."""
 
@@ -157,8 +169,10 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
     """Leave-sequences-out cross-validation over DAVIS (see the module docstring): prints one table."""
     folds = davis_folds(folds=args.folds)
     davis = [name for fold in folds for name in fold.test]
-    data = {s: load_sequence(catalog, s, pixels=False) for s in davis + list(TOY_TRAIN + TOY_VALIDATION) + args.toy_test}
-    radius = GMMTrainingParams.from_params(params).val_dilation_radius
+    data = {s: load_sequence(catalog, s, pixels=args.refine)
+            for s in davis + list(TOY_TRAIN + TOY_VALIDATION) + args.toy_test}
+    setup = GMMTrainingParams.from_params(params)
+    radius = setup.val_dilation_radius
     options = MasksConfig.from_params(catalog.params_for(None)["masks"]).inference_options()
     toys = {s: data[s] for s in args.toy_test}
     per_sequence = []  # method, fold, sequence, J, F
@@ -175,13 +189,31 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
         val = [data[s] for s in fold.validation + TOY_VALIDATION]
         for name in args.variants:
             label = f"{name}, fold {index} (test {', '.join(fold.test)})"
-            overrides = {**params, **common, **VARIANTS[name], **({"steps": args.steps} if args.steps else {})}
-            model, checkpoint, minutes = train_variant(label, overrides, train, val,
-                                                       args.minutes, radius)
-            print(f"  [{label}] {minutes:.1f} min, best step {checkpoint['best_step']}", flush=True)
-            if out_dir:
-                torch.save(checkpoint, out_dir / f"{file_stem(name)}_fold{index}.pt")
-            record(name, index, gmm_masks(model, {**{s: data[s] for s in fold.test}, **toys}, radius, None, options))
+            saved = out_dir / f"{file_stem(name)}_fold{index}.pt" if out_dir else None
+            if args.reuse and saved.exists():  # a GMM (and refiner) this fold trained in an earlier run
+                checkpoint = torch.load(saved, map_location="cpu", weights_only=True)
+                model = load_gmm(checkpoint, str(saved))
+                print(f"  [{label}] reusing {saved} (best step {checkpoint['best_step']})", flush=True)
+            else:
+                overrides = {**params, **common, **VARIANTS[name], **({"steps": args.steps} if args.steps else {})}
+                if args.match_steps:  # the steps this fold's baseline reached, whatever this machine's speed now
+                    baseline = torch.load(Path(args.match_steps) / f"{file_stem(args.match_variant)}_fold{index}.pt",
+                                          map_location="cpu", weights_only=True)
+                    overrides["max_steps"] = int(baseline["step"])
+                model, checkpoint, minutes = train_variant(label, overrides, train, val, args.minutes, radius)
+                print(f"  [{label}] {minutes:.1f} min, best step {checkpoint['best_step']}", flush=True)
+            if args.refine and "refiner" not in checkpoint:  # as gmm_train: on the frozen GMM, early-stopped on val
+                checkpoint = {**checkpoint, "refiner": train_refiner(
+                    model, setup.refiner, setup.refiner_training, setup.training, train,
+                    lambda refiner: evaluate_gmm(model, val, radius, refiner),
+                    log=lambda line: print(f"  [{label}] {line}", flush=True))}
+            if saved:
+                torch.save(checkpoint, saved)
+            scored = {**{s: data[s] for s in fold.test}, **toys}
+            record(name, index, gmm_masks(model, scored, radius, None, options))
+            if args.refine:
+                refiner = load_refiner(checkpoint, label)
+                record(f"{name} + refiner", index, gmm_masks(model, scored, radius, refiner, options))
             if out_dir:
                 pd.DataFrame(per_sequence).to_parquet(out_dir / "cv_per_sequence.parquet", index=False)
     table = pd.DataFrame(per_sequence)
@@ -211,6 +243,17 @@ def main() -> None:
     parser.add_argument("--refiner-variants", nargs="*", default=[], choices=list(REFINER_VARIANTS),
                         help="train these refiners on the --shipped model's GMM (frozen)")
     parser.add_argument("--out", default=None, help="folder for per-frame parquet files (and each variant's checkpoint)")
+    parser.add_argument("--refine", action="store_true",
+                        help="with --folds: also train each fold's pixel refiner (the catalog's gmm.refiner) and score "
+                             "GMM + refiner, the masks stage's default path")
+    parser.add_argument("--reuse", action="store_true",
+                        help="with --folds and --out: load each fold's checkpoint an earlier run saved there instead "
+                             "of training it again (with --refine, its refiner too when it has one)")
+    parser.add_argument("--match-steps", default=None, metavar="DIR",
+                        help="with --folds: train each fold for as many steps as the --match-variant checkpoint of the "
+                             "same fold in DIR (an earlier --out) reached, the schedule unchanged: variants compared "
+                             "at equal training however loaded the machine is (use --minutes 0)")
+    parser.add_argument("--match-variant", default="gmm (default)", help="the variant whose fold checkpoints --match-steps reads")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                         help="gmm overrides for every variant, e.g. seed=1 (values parsed as YAML)")
@@ -222,6 +265,10 @@ def main() -> None:
     params = catalog.params_for(None)["gmm"]
     common = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
     out_dir = Path(args.out) if args.out else None
+    if (args.refine or args.reuse or args.match_steps) and not args.folds:
+        parser.error("--refine, --reuse and --match-steps go with --folds")
+    if args.reuse and not out_dir:
+        parser.error("--reuse needs --out (the folder of the saved fold checkpoints)")
     if out_dir:
         out_dir.mkdir(parents=True, exist_ok=True)
     if args.folds:

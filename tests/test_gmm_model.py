@@ -125,10 +125,33 @@ def test_cue_encoding_is_the_documented_formula():
     assert torch.allclose(model.transform_cue(cue), expected, atol=1e-12)
 
 
+def test_median_relative_cue_is_the_documented_formula():
+    """With cue_median_floor f: a third pair of channels sign(q) log(1 + |q|), q = c / (median_frame |c| + f),
+    each frame of a batch by its own median; a mover over half the frame does not move the median."""
+    config = dataclasses.replace(TINY, cue_median_floor=0.05)
+    model = GMM(config)
+    assert model.input_proj.in_features == TINY.feature_dim + 3 * TINY.cue_channels == TINY.feature_dim + config.cue_inputs
+    cue = torch.randn(2, 3, 5, 2, dtype=torch.float64)
+    magnitude = torch.sqrt((cue**2).sum(dim=-1))
+    medians = torch.stack([m.flatten().median() for m in magnitude])  # lower median of the 15 positions per frame
+    quotient = cue / (medians[:, None, None, None] + 0.05)
+    encoded = model.transform_cue(cue)
+    assert encoded.shape == (2, 3, 5, 6)
+    assert torch.allclose(encoded[..., :4], GMM(TINY).transform_cue(cue), atol=1e-12)
+    assert torch.allclose(encoded[..., 4:], torch.sign(quotient) * torch.log1p(quotient.abs()), atol=1e-12)
+    background = torch.full((1, 4, 4, 2), 0.01, dtype=torch.float64)
+    mover = background.clone()
+    mover[:, :, :2] = 5.0  # 8 of 16 positions move fast
+    assert torch.allclose(model.transform_cue(mover)[..., 4:][:, :, 2:], model.transform_cue(background)[..., 4:][:, :, 2:])
+    with pytest.raises(ValueError, match="cue_median_floor"):
+        GMMConfig(cue_median_floor=0.0)
+
+
 @pytest.mark.parametrize(
     "config",
     [
         TINY,
+        dataclasses.replace(TINY, cue_median_floor=0.05),
         dataclasses.replace(TINY, cue_channels=0),
         dataclasses.replace(TINY, queue_length=0),
         dataclasses.replace(TINY, queue_stride=3),
@@ -136,7 +159,7 @@ def test_cue_encoding_is_the_documented_formula():
         dataclasses.replace(TINY, mask_feedback=True),
         dataclasses.replace(TINY, mask_feedback=True, queue_length=0),
     ],
-    ids=["cue", "features-only", "L0", "stride3", "plain", "feedback", "feedback-L0"],
+    ids=["cue", "cue-median", "features-only", "L0", "stride3", "plain", "feedback", "feedback-L0"],
 )
 def test_forward_shapes_and_stream_equals_reference(config):
     torch.manual_seed(0)

@@ -174,6 +174,24 @@ def test_training_learns_the_cue_and_resumes_exactly(tmp_path):
                   {}, resume=checkpoints[0])
 
 
+def test_max_steps_stops_early_on_the_full_schedule():
+    """max_steps = 20 of a 40-step schedule: the first 20 steps of the 40-step run exactly (same learning
+    rates), validated at step 20, and not a 20-step run (whose cosine decay ends sooner)."""
+    checkpoints = []
+    train_tiny(40, keep=checkpoints.append)
+    train = [synthetic_sequence("a", 24, 0), synthetic_sequence("b", 24, 1)]
+    val = [synthetic_sequence("v", 12, 2)]
+    capped = train_gmm(TINY, dataclasses.replace(FAST, steps=40, max_steps=20), train, lambda m: evaluate_gmm(m, val, 0),
+                       {"backbone": "test", "patch_size": 4}, log=lambda _: None)
+    assert [h["step"] for h in capped.history] == [20] and capped.checkpoint["step"] == 20
+    for key, value in checkpoints[0]["last_state_dict"].items():
+        assert torch.allclose(value, capped.checkpoint["state_dict"][key], atol=1e-6), key
+    short = train_tiny(20)
+    assert any(not torch.allclose(v, capped.checkpoint["state_dict"][k], atol=1e-6) for k, v in short.checkpoint["state_dict"].items())
+    with pytest.raises(CatalogError, match="max_steps"):
+        TrainConfig(max_steps=-1)
+
+
 def test_checkpoint_round_trip_and_mismatch_refusal(tmp_path):
     result = train_tiny(20)
     checkpoint = result.checkpoint

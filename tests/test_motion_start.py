@@ -10,7 +10,7 @@ import torch
 from ggd_flow.errors import CatalogError
 from ggd_flow.metrics.masks import dilate
 from ggd_flow.motion.gmm import GMM, GMMConfig, GMMStream, stream_logits
-from ggd_flow.motion.infer import InferenceOptions, predict_sequence
+from ggd_flow.motion.infer import InferenceOptions, decide_mask, predict_sequence
 from ggd_flow.motion.masks import MasksConfig
 from ggd_flow.motion.postprocess import binarize, moving_threshold, nothing_moves
 from ggd_flow.motion.refine import MaskRefiner, RefinerConfig
@@ -128,6 +128,10 @@ def test_refiner_reach_keeps_the_refined_mask_near_the_gmms_own():
         assert unconstrained.mask[20:28, 28:35].all() and not limited.mask[20:28, 28:35].any()
         np.testing.assert_array_equal(limited.mask, unconstrained.mask & support)
         assert limited.mask.any()
+        # the prediction carries its support, so a caller can decide the mask of another map the same way
+        assert unconstrained.support is None
+        np.testing.assert_array_equal(limited.support, support)
+        np.testing.assert_array_equal(decide_mask(limited.prob, 0, limited.support, regions=False), limited.mask)
 
 
 def test_refiner_reach_empties_a_frame_the_gmm_finds_static():

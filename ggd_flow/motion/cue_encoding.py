@@ -5,7 +5,8 @@ magnitude, so that a fast camera's leftover residual does not look like a mover.
 Both learned models use these two operations, with their own constants:
 
 * the GMM (``GMM.transform_cue``), on the cue pooled to the patch grid ``[..., H', W', K]``:
-  ``signed_log(c, cue_scale)`` and ``signed_log(c / (mean |c| + GMM_FRAME_FLOOR))`` (a vector, K channels);
+  ``signed_log(c, cue_scale)`` and ``signed_log(c / (mean |c| + GMM_FRAME_FLOOR))`` (a vector, K channels),
+  and with ``GMMConfig.cue_median_floor`` also ``signed_log(c / (median |c| + cue_median_floor))``;
 * the pixel refiner (``ggd_flow.motion.refine.encode_residual``), on the dense residual
   ``[B, 2, H, W]``: ``signed_log(r)`` and ``|r| / (mean |r| + REFINER_FRAME_FLOOR)`` (the magnitude
   alone, 1 channel, not compressed).
@@ -39,3 +40,14 @@ def relative_to_frame(
 ) -> torch.Tensor:
     """``values / (mean of magnitude over the frame + floor)``: the cue relative to its frame."""
     return values / (magnitude.mean(dim=spatial_dims, keepdim=True) + floor)
+
+
+def relative_to_median(
+    values: torch.Tensor,  # [..., H', W', K]
+    magnitude: torch.Tensor,  # [..., H', W', 1] cue magnitude per position
+    floor: float,  # cue units; keeps a still frame (median ~ 0) finite
+) -> torch.Tensor:  # [..., H', W', K]
+    """``values / (median of magnitude over the frame's H' x W' positions + floor)``: the cue relative to
+    what most of the frame does, unaffected by a mover covering up to half of it (the mean is not)."""
+    flat = magnitude.flatten(-3, -2)  # [..., H' W', 1]
+    return values / (flat.median(dim=-2, keepdim=True).values.unsqueeze(-2) + floor)

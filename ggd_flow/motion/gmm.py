@@ -37,7 +37,7 @@ import torch.nn.functional as F
 
 from ggd_flow.config import config_from_dict
 from ggd_flow.errors import InputDataError
-from ggd_flow.motion.cue_encoding import GMM_FRAME_FLOOR, relative_to_frame, signed_log
+from ggd_flow.motion.cue_encoding import GMM_FRAME_FLOOR, relative_to_frame, relative_to_median, signed_log
 from ggd_flow.motion.masks import QUEUE_PADDINGS
 
 
@@ -75,6 +75,11 @@ class GMMConfig:
     """Cue values (units of 1 % of the image diagonal) are mapped by sign(c) * log1p(|c| / cue_scale)."""
     cue_frame_norm: bool = True
     """Also give the model the cue divided by its per-frame mean magnitude (robust to camera speed)."""
+    cue_median_floor: float | None = None
+    """Cue units: also give the model the cue divided by (its per-frame median magnitude + this), log-
+    compressed (``cue_encoding.relative_to_median``): the mean's 0.5-unit floor hides slow movers (a camel
+    at 0.4 units over a 0.02-unit background reads 0.7), the median ignores up to half the frame moving;
+    None: off (checkpoints before the option)."""
     dropout: float = 0.1
     """Dropout on tokens and inside the head during training."""
     mask_feedback: bool = False
@@ -88,6 +93,13 @@ class GMMConfig:
             raise ValueError(f"GMMConfig.model_dim={self.model_dim} is not a multiple of heads={self.heads}")
         if self.queue_length < 0 or self.queue_stride < 1 or self.feature_dim < 1 or self.cue_channels < 0:
             raise ValueError(f"invalid GMMConfig sizes: {self}")
+        if self.cue_median_floor is not None and not self.cue_median_floor > 0:
+            raise ValueError(f"GMMConfig.cue_median_floor must be None or > 0 cue units, got {self.cue_median_floor}")
+
+    @property
+    def cue_inputs(self) -> int:
+        """Model input channels the cue becomes (:meth:`GMM.transform_cue`)."""
+        return self.cue_channels * (1 + self.cue_frame_norm + (self.cue_median_floor is not None))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -167,8 +179,7 @@ class GMM(nn.Module):
         super().__init__()
         self.config = config
         d = config.model_dim
-        cue_inputs = config.cue_channels * (2 if config.cue_frame_norm else 1)
-        self.input_proj = nn.Linear(config.feature_dim + cue_inputs, d)
+        self.input_proj = nn.Linear(config.feature_dim + config.cue_inputs, d)
         self.input_norm = nn.LayerNorm(d)
         self.token_dropout = nn.Dropout(config.dropout)
         self.prior_proj = nn.Linear(1, d) if config.mask_feedback else None
@@ -225,14 +236,15 @@ class GMM(nn.Module):
 
     def transform_cue(self, cue: torch.Tensor) -> torch.Tensor:
         """``cue [..., H', W', K]`` (cue units, 1 % of the image diagonal) -> model cue inputs
-        ``[..., H', W', K or 2K]`` (the GMM's encoding, :mod:`ggd_flow.motion.cue_encoding`)."""
+        ``[..., H', W', config.cue_inputs]`` (the GMM's encoding, :mod:`ggd_flow.motion.cue_encoding`)."""
         c = self.config
-        compressed = signed_log(cue, c.cue_scale)
-        if not c.cue_frame_norm:
-            return compressed
+        encoded = [signed_log(cue, c.cue_scale)]
         magnitude = cue.norm(dim=-1, keepdim=True)  # [..., H', W', 1]
-        relative = relative_to_frame(cue, magnitude, (-3, -2), GMM_FRAME_FLOOR)
-        return torch.cat([compressed, signed_log(relative)], dim=-1)
+        if c.cue_frame_norm:
+            encoded.append(signed_log(relative_to_frame(cue, magnitude, (-3, -2), GMM_FRAME_FLOOR)))
+        if c.cue_median_floor is not None:
+            encoded.append(signed_log(relative_to_median(cue, magnitude, c.cue_median_floor)))
+        return torch.cat(encoded, dim=-1)
 
     def embed(self, features: torch.Tensor, cue: torch.Tensor | None) -> torch.Tensor:
         """``features [..., H', W', C]``, ``cue [..., H', W', K]`` -> tokens ``x [..., H', W', D]``."""

@@ -94,10 +94,27 @@ class InferenceOptions:
 
 
 class FramePrediction(NamedTuple):
-    """One frame's output: ``prob [H, W] float32`` in [0, 1] and ``mask [H, W] bool``."""
+    """One frame's output: ``prob [H, W] float32`` in [0, 1] and ``mask [H, W] bool``; ``support
+    [H, W] bool`` is where the refined mask may be (the GMM's own mask dilated by the refiner reach),
+    None when nothing restricts it (no refiner, or no reach)."""
 
     prob: np.ndarray
     mask: np.ndarray
+    support: np.ndarray | None = None
+
+
+def decide_mask(
+    prob: np.ndarray,  # [H, W] float32 in [0, 1]
+    dilation_radius: int,
+    support: np.ndarray | None,  # [H, W] bool, or None
+    regions: bool,
+) -> np.ndarray:  # [H, W] bool
+    """The mask of ``prob``: Otsu, the nothing-moves rule and dilation (``binarize``), then kept within
+    ``support`` (with ``regions``: each connected region that reaches into it, whole)."""
+    mask = binarize(prob, dilation_radius)
+    if support is None:
+        return mask
+    return regions_touching(mask, support) if regions else mask & support
 
 
 def load_refiner(checkpoint: dict, source: str) -> MaskRefiner | None:
@@ -161,10 +178,7 @@ def predict_sequence(
         probability = torch.sigmoid(upsampled)  # [1, H, W]
         previous = probability[:, None]
         prob = probability[0].numpy()
-        mask = binarize(prob, dilation_radius)
-        if support is not None:
-            mask = regions_touching(mask, support) if options.refiner_regions else mask & support
-        yield FramePrediction(prob, mask)
+        yield FramePrediction(prob, decide_mask(prob, dilation_radius, support, options.refiner_regions), support)
 
 
 def load_for_features(checkpoint: dict, source: str, feature_attrs: Mapping, feature_dim: int) -> tuple[GMM, MaskRefiner | None]:

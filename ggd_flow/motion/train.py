@@ -78,13 +78,14 @@ def run_early_stopping(
     eval_every: int,
     patience: int,
     max_minutes: float = 0.0,
+    max_steps: int = 0,
     grad_clip: float = 0.0,
     after_evaluation: Callable[[EarlyStopping], None] | None = None,
     log: Callable[[str], None] = print,
 ) -> EarlyStopping:
     """Optimise from ``state.step`` to ``steps``, validating every ``eval_every`` steps (and at the
-    last step or the time cap); stop after ``patience`` passes without a better ``validate(model)["J"]``
-    or after ``max_minutes`` (0: no cap).
+    last step or a cap); stop after ``patience`` passes without a better ``validate(model)["J"]``,
+    after ``max_minutes`` or after ``max_steps`` steps (0: no cap; the schedule still spans ``steps``).
 
     ``loss_at(s)`` is the loss of step ``s`` (0-based: steps done before it), computed with the
     model in train mode. ``grad_clip`` > 0 clips the gradient's global norm before each step.
@@ -103,8 +104,9 @@ def run_early_stopping(
         schedule.step()
         window_losses.append(float(loss.detach()))
         state.step += 1
-        out_of_time = max_minutes and time.monotonic() - began > 60 * max_minutes
-        if state.step % eval_every and state.step < steps and not out_of_time:
+        out_of_budget = ((max_minutes and time.monotonic() - began > 60 * max_minutes)
+                         or (max_steps and state.step >= max_steps))
+        if state.step % eval_every and state.step < steps and not out_of_budget:
             continue
         metrics = state.evaluate(model, validate, float(np.mean(window_losses)))
         window_losses = []
@@ -112,7 +114,7 @@ def run_early_stopping(
             f" (best {state.best['J']:.3f} at {state.best['step']}, {time.monotonic() - began:.0f} s)")
         if after_evaluation is not None:
             after_evaluation(state)
-        if state.stale >= patience or out_of_time:
+        if state.stale >= patience or out_of_budget:
             break
     return state
 
@@ -210,7 +212,7 @@ def train_gmm(
     run_early_stopping(
         "gmm_train", model, optimizer, schedule, loss_at, validate, state,
         steps=train_config.steps, eval_every=train_config.eval_every, patience=train_config.patience,
-        max_minutes=train_config.max_minutes, grad_clip=train_config.grad_clip,
+        max_minutes=train_config.max_minutes, max_steps=train_config.max_steps, grad_clip=train_config.grad_clip,
         after_evaluation=save if on_checkpoint is not None else None, log=log,
     )
     model.load_state_dict(state.best["state_dict"])

@@ -49,6 +49,10 @@ class TrainConfig:
     """Stop after this many validation passes without a better validation J."""
     max_minutes: float = 0.0
     """Wall-clock cap on training (0 = none); the best model so far is kept."""
+    max_steps: int = 0
+    """Stop after this many steps (0 = none), the learning-rate schedule still spanning ``steps``: a
+    budget that, unlike ``max_minutes``, does not depend on the machine's speed or load (the
+    cross-validation compares variants at the steps a baseline reached)."""
     flip_prob: float = 0.5
     """Probability of a horizontal flip of a clip (features, cue with negated x, masks)."""
     feature_noise: float = 0.02
@@ -85,6 +89,8 @@ class TrainConfig:
             raise CatalogError("gmm.steps, gmm.batch_size, gmm.eval_every, gmm.max_stride and gmm.feedback_steps must be >= 1")
         if self.grad_clip < 0:
             raise CatalogError(f"gmm.grad_clip is {self.grad_clip}; use 0 (no clipping) or a positive norm")
+        if self.max_steps < 0:
+            raise CatalogError(f"gmm.max_steps is {self.max_steps}; use 0 (no cap) or a number of steps")
 
 
 @dataclass(frozen=True)
