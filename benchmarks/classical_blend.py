@@ -57,6 +57,8 @@ def main() -> None:
     parser.add_argument("--variant", default="gmm (default)")
     parser.add_argument("--weights", nargs="+", type=float, default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
     parser.add_argument("--folds", type=int, default=7)
+    parser.add_argument("--only", nargs="+", type=int, default=None, metavar="K",
+                        help="score these folds only (e.g. those whose refiner a --refine run has finished)")
     parser.add_argument("--toy-test", nargs="+", default=list(MOVERS_TEST))
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default=None, help="parquet of every (fold, role, sequence, weight, J)")
@@ -68,13 +70,18 @@ def main() -> None:
     catalog = load_catalog([Path("catalog.yaml"), *map(Path, catalogs)], data_dir=Path(args.data_dir))
     masks_config = MasksConfig.from_params(catalog.params_for(None)["masks"])
     options, radius = masks_config.inference_options(), masks_config.dilation_radius
-    rows, cache = [], {}
+    rows, cache, refined = [], {}, set()
     for index, fold in enumerate(davis_folds(folds=args.folds)):
+        if args.only is not None and index not in args.only:
+            continue
         path = Path(args.cv_dir) / f"{file_stem(args.variant)}_fold{index}.pt"
         if not path.exists():
             parser.error(f"{path} is missing: run gmm_quality.py --folds {args.folds} --out {args.cv_dir} first")
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
         model, refiner = load_gmm(checkpoint, str(path)), load_refiner(checkpoint, str(path))
+        refined.add(refiner is not None)
+        if len(refined) > 1:
+            parser.error(f"{path}: some fold checkpoints have a refiner and some do not; pick folds with --only")
         for role, names in (("validation", fold.validation + TOY_VALIDATION), ("test", fold.test + tuple(args.toy_test))):
             for name in names:
                 if name not in cache:
