@@ -190,7 +190,8 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
         for name in args.variants:
             label = f"{name}, fold {index} (test {', '.join(fold.test)})"
             saved = out_dir / f"{file_stem(name)}_fold{index}.pt" if out_dir else None
-            if args.reuse and saved.exists():  # a GMM (and refiner) this fold trained in an earlier run
+            changed = not (args.reuse and saved.exists())  # False: a GMM (and refiner) of an earlier run
+            if not changed:
                 checkpoint = torch.load(saved, map_location="cpu", weights_only=True)
                 model = load_gmm(checkpoint, str(saved))
                 print(f"  [{label}] reusing {saved} (best step {checkpoint['best_step']})", flush=True)
@@ -207,7 +208,8 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
                     model, setup.refiner, setup.refiner_training, setup.training, train,
                     lambda refiner: evaluate_gmm(model, val, radius, refiner),
                     log=lambda line: print(f"  [{label}] {line}", flush=True))}
-            if saved:
+                changed = True
+            if saved and changed:  # a reused checkpoint that gained nothing is not written again
                 torch.save(checkpoint, saved)
             scored = {**{s: data[s] for s in fold.test}, **toys}
             record(name, index, gmm_masks(model, scored, radius, None, options))
