@@ -87,6 +87,12 @@ VARIANTS: dict[str, dict] = {
     "no mask feedback": {"mask_feedback": False},
     # the floor is the refiner's REFINER_FRAME_FLOOR (0.05 cue units), not tuned
     "cue / frame median": {"cue_median_floor": 0.05},
+    # zoom augmentation: half the batches cut to 60-100 % of the grid per side (issue 18's real-clip lever)
+    "crop zoom": {"crop_prob": 0.5},
+    # speed augmentation of the cue: each clip's cue times a log-uniform factor in [1/3, 1.5] (slower movers)
+    "cue gain": {"cue_gain_min": 0.33, "cue_gain_max": 1.5},
+    # twice the unrolled mask-feedback frames: the model holds a mover that stands still longer in training
+    "feedback 10": {"feedback_steps": 10},
 }
 """Variant name -> overrides of the catalog's ``gmm:`` block."""
 

@@ -15,7 +15,8 @@ sequence: static scenes give the mean masked share, frames 0-5 one by one, frame
 of empty frames and the share the nothing-moves rule empties (on the final probability; the rest of
 the empty frames are emptied by ``masks.refiner_reach``'s rule on the GMM's own probability);
 sequences with movers give J (mean, frames 0-11, frames >= 12) and the false-positive share of
-the pixels. ``--out`` writes every frame's numbers to a parquet file.
+the pixels, and for toy sequences J on the frames where a visible mover stands still (paused) and
+on the others (the generator's ``movers.csv``). ``--out`` writes every frame's numbers to a parquet file.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
+from ggd_flow.io.toy_writer import MOVERS_FILE  # noqa: E402
 from ggd_flow.metrics.masks import jaccard  # noqa: E402
 from ggd_flow.motion.infer import load_gmm, load_refiner, predict_stored_sequence  # noqa: E402
 from ggd_flow.motion.masks import MasksConfig, shipped_model_path  # noqa: E402
@@ -68,6 +70,17 @@ def frame_rows(predictions, truth) -> list[dict]:
     return rows
 
 
+def paused_frames(movers_csv: Path, frames: int) -> np.ndarray | None:
+    """``[frames]`` bool: a mover in view stands still (a toy sequence's ``movers.csv``); None without the file."""
+    if not movers_csv.exists():
+        return None
+    movers = pd.read_csv(movers_csv)
+    standing = movers[(movers.moving == 0) & (movers.visible_pixels > 0)].frame.unique()
+    paused = np.zeros(frames, bool)
+    paused[standing[standing < frames]] = True
+    return paused
+
+
 def static_summary(table: pd.DataFrame) -> dict:
     start = {f"f{i} %": 100 * table.masked.iloc[i] for i in range(min(START_FRAMES, len(table)))}
     return {"masked %": 100 * table.masked.mean(), **start, f"f>={SETTLED} %": 100 * table.masked.iloc[SETTLED:].mean(),
@@ -75,8 +88,12 @@ def static_summary(table: pd.DataFrame) -> dict:
 
 
 def movers_summary(table: pd.DataFrame) -> dict:
-    return {"J": table.J.mean(), f"J f<{SETTLED}": table.J.iloc[:SETTLED].mean(), f"J f>={SETTLED}": table.J.iloc[SETTLED:].mean(),
-            "J f0": table.J.iloc[0], "FP %": 100 * table.FP.mean(), f"FP f<{SETTLED} %": 100 * table.FP.iloc[:SETTLED].mean()}
+    summary = {"J": table.J.mean(), f"J f<{SETTLED}": table.J.iloc[:SETTLED].mean(), f"J f>={SETTLED}": table.J.iloc[SETTLED:].mean(),
+               "J f0": table.J.iloc[0], "FP %": 100 * table.FP.mean(), f"FP f<{SETTLED} %": 100 * table.FP.iloc[:SETTLED].mean()}
+    if "paused" in table:  # toy: a mover in view stands still, or every mover in view moves
+        summary.update({"paused frames %": 100 * table.paused.mean(), "J paused": table.J[table.paused].mean(),
+                        "J moving": table.J[~table.paused].mean(), "FP paused %": 100 * table.FP[table.paused].mean()})
+    return summary
 
 
 def main() -> None:
@@ -112,6 +129,9 @@ def main() -> None:
             predictions = predict_stored_sequence(model, refiner, load("frames"), load("features"), load("flow"),
                                                   params["masks"]["dilation_radius"], options=options)
             table = pd.DataFrame(frame_rows(predictions, truth)).assign(variant=name, sequence=seq)
+            paused = paused_frames(catalog.data_dir / "01_raw" / seq / MOVERS_FILE, len(table)) if truth is not None else None
+            if paused is not None:
+                table["paused"] = paused
             tables.append(table)
             summary = static_summary(table) if truth is None else movers_summary(table)
             summaries.append({"variant": name, "sequence": seq, **summary})

@@ -14,6 +14,7 @@ from ggd_flow.motion.gmm import GMM, GMMConfig
 from ggd_flow.motion.infer import ModelMismatchError, check_compatible, evaluate_gmm, load_gmm, predict_sequence
 from ggd_flow.motion.clips import (
     augment_clip,
+    crop_clip,
     clip_frames,
     fed_back_prior,
     perturbed_prior,
@@ -91,6 +92,62 @@ def test_flip_negates_cue_x_and_keeps_padding_zero():
     np.testing.assert_allclose(flipped["cue"][-1, :, ::-1, 1], sequence.cue[0, :, :, 1])
     noisy = augment_clip(clip, np.random.default_rng(0), TrainConfig(feature_noise=0.5, cue_noise=0.5))
     assert not noisy["features"][:2].any() and not noisy["cue"][:2].any()
+
+
+def test_crop_cuts_features_cue_and_masks_to_one_window():
+    sequence = synthetic_sequence("s", frames=6, seed=2, grid=(8, 10), cell=4)
+    clip = read_clip(sequence, t=4, queue_length=2, stride=1, steps=2)
+    cropped = crop_clip(clip, 0.5, np.random.default_rng(3))
+    assert cropped["features"].shape == (clip["features"].shape[0], 4, 5, 4)
+    assert cropped["mask"].shape == cropped["previous_mask"].shape == (16, 20)
+    # find the window in the features, then check the cue and both masks came from the same one
+    full = clip["features"][-1]
+    (top, left), = [(r, c) for r in range(5) for c in range(6) if np.array_equal(full[r : r + 4, c : c + 5], cropped["features"][-1])]
+    share = np.hypot(16, 20) / np.hypot(32, 40)  # the window's share of the image diagonal
+    np.testing.assert_allclose(cropped["cue"], clip["cue"][:, top : top + 4, left : left + 5] / share, rtol=1e-6)
+    np.testing.assert_array_equal(cropped["mask"], clip["mask"][4 * top : 4 * top + 16, 4 * left : 4 * left + 20])
+    np.testing.assert_array_equal(cropped["previous_mask"], clip["previous_mask"][4 * top : 4 * top + 16, 4 * left : 4 * left + 20])
+    # a tiny fraction still leaves MIN_CROP_PATCHES per side; fraction 1 is the clip itself
+    assert crop_clip(clip, 0.01, np.random.default_rng(0))["features"].shape[1:3] == (4, 4)
+    whole = crop_clip(clip, 1.0, np.random.default_rng(0))
+    np.testing.assert_array_equal(whole["features"], clip["features"])
+    np.testing.assert_array_equal(whole["cue"], clip["cue"])
+
+
+def test_cue_gain_scales_the_whole_clip_by_one_factor_in_its_bounds():
+    sequence = synthetic_sequence("s", frames=6, seed=4)
+    clip = read_clip(sequence, t=4, queue_length=2, stride=1)
+    quiet = dict(flip_prob=0.0, feature_noise=0.0, feature_dropout=0.0, cue_noise=0.0)
+    gains = []
+    for seed in range(8):
+        out = augment_clip(clip, np.random.default_rng(seed), TrainConfig(cue_gain_min=0.5, cue_gain_max=2.0, **quiet))
+        ratio = out["cue"] / clip["cue"]
+        np.testing.assert_allclose(ratio, ratio.flat[0], rtol=1e-5)  # one factor for every frame and channel
+        gains.append(float(ratio.flat[0]))
+    assert all(0.5 <= g <= 2.0 for g in gains) and max(gains) / min(gains) > 1.5
+    fixed = augment_clip(clip, np.random.default_rng(0), TrainConfig(cue_gain_min=3.0, cue_gain_max=3.0, **quiet))
+    np.testing.assert_allclose(fixed["cue"], 3 * clip["cue"], rtol=1e-6)  # equal bounds: that gain, nothing drawn
+    with pytest.raises(CatalogError, match="cue_gain_min"):
+        TrainConfig(cue_gain_min=2.0, cue_gain_max=1.0)
+
+
+def test_cropped_batches_share_a_grid_and_crop_off_draws_nothing():
+    sequences = [synthetic_sequence("a", 8, 0, grid=(8, 10))]
+    config = dataclasses.replace(TINY, mask_feedback=True)
+    cropping = dataclasses.replace(FAST, crop_prob=1.0, crop_min_fraction=0.5)
+    shapes = set()
+    for step in range(6):
+        batch = sample_batch(sequences, config, cropping, step)
+        grid = tuple(batch["current"].shape[1:3])
+        assert batch["queue"].shape[2:4] == grid and batch["prior"].shape[1:] == grid
+        assert batch["target"].shape[1:] == (grid[0] * 4, grid[1] * 4)  # cell 4, target_scale 1
+        shapes.add(grid)
+    assert len(shapes) > 1 and all(4 <= h <= 8 and 5 <= w <= 10 for h, w in shapes)
+    # crop_prob 0 (the default) leaves the batch of a step exactly as before the option existed
+    plain, off = (sample_batch(sequences, config, c, 2) for c in (FAST, dataclasses.replace(FAST, crop_min_fraction=0.3)))
+    assert torch.equal(plain["current"], off["current"]) and torch.equal(plain["prior"], off["prior"])
+    with pytest.raises(CatalogError, match="crop_prob"):
+        TrainConfig(crop_prob=1.5)
 
 
 def test_batches_are_deterministic_per_step():

@@ -54,8 +54,37 @@ def read_clip(sequence: TrainingSequence, t: int, queue_length: int, stride: int
     }
 
 
+MIN_CROP_PATCHES = 4
+"""A crop keeps at least this many patches per side (the depthwise convolution and Otsu need a grid)."""
+
+
+def crop_clip(clip: dict, fraction: float, rng: np.random.Generator) -> dict:
+    """The clip cut to a window of ``fraction`` of its patch grid per side (at least
+    :data:`MIN_CROP_PATCHES`) at a random position, every frame alike, and the masks to the pixels
+    under it. The cue is in units of 1 % of the image diagonal, so it is divided by the window's
+    share of the diagonal: the crop is a video of its own with a smaller image, where the same pixel
+    motion is a larger cue. Window sizes depend on ``fraction`` and the grid only, so the clips of a
+    batch (one sequence, one fraction) stay stackable."""
+    features, mask = clip["features"], clip["mask"]  # [n, H', W', C], [H, W]
+    (grid_h, grid_w), (height, width) = features.shape[1:3], mask.shape
+    rows = min(grid_h, max(MIN_CROP_PATCHES, round(fraction * grid_h)))
+    cols = min(grid_w, max(MIN_CROP_PATCHES, round(fraction * grid_w)))
+    top, left = int(rng.integers(0, grid_h - rows + 1)), int(rng.integers(0, grid_w - cols + 1))
+    # the grid spans the frame evenly (logits are upsampled bilinearly over the whole frame)
+    pixel_h, pixel_w = round(rows * height / grid_h), round(cols * width / grid_w)
+    pixel_top = min(round(top * height / grid_h), height - pixel_h)
+    pixel_left = min(round(left * width / grid_w), width - pixel_w)
+    pixels = (slice(pixel_top, pixel_top + pixel_h), slice(pixel_left, pixel_left + pixel_w))
+    cue = clip["cue"]
+    if cue is not None:
+        diagonal_share = float(np.hypot(pixel_h, pixel_w) / np.hypot(height, width))
+        cue = cue[:, top : top + rows, left : left + cols] / np.float32(diagonal_share)
+    return {"frames": clip["frames"], "features": features[:, top : top + rows, left : left + cols],
+            "cue": cue, "mask": mask[pixels], "previous_mask": clip["previous_mask"][pixels]}
+
+
 def augment_clip(clip: dict, rng: np.random.Generator, config: TrainConfig) -> dict:
-    """Flip, feature noise/channel dropout and cue noise, the same for all frames of the clip.
+    """Flip, feature noise/channel dropout, cue gain and cue noise, the same for all frames of the clip.
 
     Zero-padded queue frames stay zero: the model must still recognise the sequence start.
     """
@@ -69,6 +98,10 @@ def augment_clip(clip: dict, rng: np.random.Generator, config: TrainConfig) -> d
     features = features * keep + rng.normal(0, config.feature_noise, features.shape).astype(np.float32)
     features[padded] = 0
     if cue is not None:
+        low, high = config.cue_gain_min, config.cue_gain_max
+        gain = low if low == high else np.exp(rng.uniform(np.log(low), np.log(high)))  # no draw without a range
+        if gain != 1.0:
+            cue = cue * np.float32(gain)
         cue = cue + rng.normal(0, config.cue_noise, cue.shape).astype(np.float32)
         cue[padded] = 0
     return {"frames": clip["frames"], "features": np.ascontiguousarray(features),
@@ -118,11 +151,15 @@ def sample_batch(
     rng = np.random.default_rng([config.seed, step])
     sequence = draw_sequence(sequences, config.toy_fraction, rng)
     steps = config.feedback_steps if model_config.mask_feedback else 1
+    # drawn only when cropping is on, so that without it the stream (and a trained model) is unchanged
+    crop = config.crop_prob > 0 and rng.random() < config.crop_prob
+    fraction = rng.uniform(config.crop_min_fraction, 1.0) if crop else 1.0
     clips, times, strides = [], [], []
     for _ in range(config.batch_size):
         t = int(rng.integers(0, len(sequence)))
         stride = model_config.queue_stride * int(rng.integers(1, config.max_stride + 1))
-        clips.append(augment_clip(read_clip(sequence, t, model_config.queue_length, stride, steps), rng, config))
+        clip = read_clip(sequence, t, model_config.queue_length, stride, steps)
+        clips.append(augment_clip(crop_clip(clip, fraction, rng) if crop else clip, rng, config))
         times.append(t)
         strides.append(stride)
 

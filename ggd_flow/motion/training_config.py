@@ -63,6 +63,20 @@ class TrainConfig:
     """Standard deviation of Gaussian noise added to the cue (cue units)."""
     max_stride: int = 2
     """Queue frames are taken every k * queue_stride frames, k drawn in 1..max_stride (speed augmentation)."""
+    cue_gain_min: float = 1.0
+    """With ``cue_gain_max``: each clip's cue is multiplied by a factor drawn log-uniformly in
+    [cue_gain_min, cue_gain_max] before the cue noise (speed augmentation of the motion itself: a
+    slower mover over a slower camera, as camel's); equal bounds multiply by that value without a
+    random draw, so the default (1 and 1) leaves the stream of a run without it unchanged."""
+    cue_gain_max: float = 1.0
+    """Upper bound of the cue gain (see ``cue_gain_min``)."""
+    crop_prob: float = 0.0
+    """Probability that a batch's clips are cropped to a sub-window of the patch grid (zoom
+    augmentation: movers fill more of the frame, as a closer or narrower camera would show them;
+    ``clips.crop_clip``). 0 draws nothing, so the random stream is that of a run without it."""
+    crop_min_fraction: float = 0.6
+    """Smallest side of a crop as a fraction of the grid's; the fraction is uniform in [this, 1],
+    one per batch (a batch shares a grid), the same for rows and columns."""
     toy_fraction: float = 0.4
     """Fraction of clips drawn from synthetic toy sequences (when there are any)."""
     target_scale: float = 0.5
@@ -91,6 +105,12 @@ class TrainConfig:
             raise CatalogError(f"gmm.grad_clip is {self.grad_clip}; use 0 (no clipping) or a positive norm")
         if self.max_steps < 0:
             raise CatalogError(f"gmm.max_steps is {self.max_steps}; use 0 (no cap) or a number of steps")
+        if not 0 < self.cue_gain_min <= self.cue_gain_max:
+            raise CatalogError(f"gmm.cue_gain_min is {self.cue_gain_min} and gmm.cue_gain_max {self.cue_gain_max}; "
+                               "use 0 < min <= max (1 and 1: no gain)")
+        if not 0 <= self.crop_prob <= 1 or not 0 < self.crop_min_fraction <= 1:
+            raise CatalogError(f"gmm.crop_prob is {self.crop_prob} and gmm.crop_min_fraction {self.crop_min_fraction}; "
+                               "use a probability in [0, 1] and a fraction in (0, 1]")
 
 
 @dataclass(frozen=True)

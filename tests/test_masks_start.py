@@ -1,0 +1,24 @@
+"""benchmarks/masks_start.py: which toy frames count as paused (a mover in view stands still)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from masks_start import paused_frames  # noqa: E402
+
+
+def test_a_frame_is_paused_when_a_visible_mover_stands_still(tmp_path):
+    csv = tmp_path / "movers.csv"
+    csv.write_text(
+        "frame,timestamp,mover,moving,speed_mps,visible_pixels,x,y,z,yaw_rad\n"
+        "0,0.0,0,1,0.7,100,0,0,0,0\n0,0.0,1,0,0.0,0,0,0,0,0\n"  # frame 0: the standing mover is out of view
+        "1,0.1,0,0,0.0,80,0,0,0,0\n1,0.1,1,1,0.7,50,0,0,0,0\n"  # frame 1: one in view stands still
+        "2,0.2,0,1,0.7,90,0,0,0,0\n2,0.2,1,1,0.7,40,0,0,0,0\n"
+        "3,0.3,0,0,0.0,70,0,0,0,0\n")  # frame 3 is beyond the scored frames below
+    np.testing.assert_array_equal(paused_frames(csv, 3), [False, True, False])
+    assert paused_frames(tmp_path / "absent.csv", 3) is None  # not a toy sequence
