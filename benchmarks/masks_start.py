@@ -33,7 +33,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
-from ggd_flow.io.toy_writer import MOVERS_FILE  # noqa: E402
+from ggd_flow.io.toy_writer import MOVERS_FILE, toy_folder  # noqa: E402
 from ggd_flow.metrics.masks import jaccard  # noqa: E402
 from ggd_flow.motion.infer import load_gmm, load_refiner, predict_stored_sequence  # noqa: E402
 from ggd_flow.motion.masks import MasksConfig, shipped_model_path  # noqa: E402
@@ -129,7 +129,7 @@ def main() -> None:
             predictions = predict_stored_sequence(model, refiner, load("frames"), load("features"), load("flow"),
                                                   params["masks"]["dilation_radius"], options=options)
             table = pd.DataFrame(frame_rows(predictions, truth)).assign(variant=name, sequence=seq)
-            paused = paused_frames(catalog.data_dir / "01_raw" / seq / MOVERS_FILE, len(table)) if truth is not None else None
+            paused = paused_frames(toy_folder(catalog.data_dir, seq) / MOVERS_FILE, len(table)) if truth is not None else None
             if paused is not None:
                 table["paused"] = paused
             tables.append(table)

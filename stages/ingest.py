@@ -84,7 +84,7 @@ def run(ctx: StepContext) -> dict:
     from ggd_flow.io.ingest import IngestPaths, ingest_sequence
     from ggd_flow.io.sources import open_source
     from ggd_flow.io.spec import IngestConfig
-    from ggd_flow.io.toy_writer import ensure_toy_sequence
+    from ggd_flow.io.toy_writer import ensure_toy_sequence, toy_folder
     from ggd_flow.io.tum import frame_list_warnings
     from ggd_flow.toy import ToyConfig
 
@@ -95,7 +95,7 @@ def run(ctx: StepContext) -> dict:
         from ggd_flow.engine.parallel import threads_per_worker
 
         workers = ctx.threads or threads_per_worker(1)  # the worker's share of the cores; one process: all of them
-        spec = replace(spec, path=ensure_toy_sequence(ctx.catalog.data_dir / "01_raw" / ctx.seq, toy, workers))
+        spec = replace(spec, path=ensure_toy_sequence(toy_folder(ctx.catalog.data_dir, ctx.seq), toy, workers))
     paths = IngestPaths(**{name: ctx.output_path(name) for name in STAGE.outputs})
     source = open_source(spec, config.assoc_max_dt)
     for message in frame_list_warnings(source.path, [frame.source_file for frame in source.frames], source.timestamps()):

@@ -126,7 +126,11 @@ def test_cue_gain_scales_the_whole_clip_by_one_factor_in_its_bounds():
         gains.append(float(ratio.flat[0]))
     assert all(0.5 <= g <= 2.0 for g in gains) and max(gains) / min(gains) > 1.5
     fixed = augment_clip(clip, np.random.default_rng(0), TrainConfig(cue_gain_min=3.0, cue_gain_max=3.0, **quiet))
-    np.testing.assert_allclose(fixed["cue"], 3 * clip["cue"], rtol=1e-6)  # equal bounds: that gain, nothing drawn
+    np.testing.assert_allclose(fixed["cue"], 3 * clip["cue"], rtol=1e-6)  # equal bounds: that gain
+    # ... and no draw: the cue noise drawn after the gain is the same as without a gain
+    noisy = {gain: augment_clip(clip, np.random.default_rng(5), TrainConfig(cue_gain_min=gain, cue_gain_max=gain, flip_prob=0.0))
+             for gain in (1.0, 2.0)}
+    np.testing.assert_allclose(noisy[2.0]["cue"] - 2 * clip["cue"], noisy[1.0]["cue"] - clip["cue"], atol=1e-5)
     with pytest.raises(CatalogError, match="cue_gain_min"):
         TrainConfig(cue_gain_min=2.0, cue_gain_max=1.0)
 
@@ -143,9 +147,9 @@ def test_cropped_batches_share_a_grid_and_crop_off_draws_nothing():
         assert batch["target"].shape[1:] == (grid[0] * 4, grid[1] * 4)  # cell 4, target_scale 1
         shapes.add(grid)
     assert len(shapes) > 1 and all(4 <= h <= 8 and 5 <= w <= 10 for h, w in shapes)
-    # crop_prob 0 (the default) leaves the batch of a step exactly as before the option existed
-    plain, off = (sample_batch(sequences, config, c, 2) for c in (FAST, dataclasses.replace(FAST, crop_min_fraction=0.3)))
-    assert torch.equal(plain["current"], off["current"]) and torch.equal(plain["prior"], off["prior"])
+    # crop_prob 0 (the default) draws nothing: any crop_prob > 0 draws, shifting every later choice of the step
+    plain, drawn = (sample_batch(sequences, config, dataclasses.replace(FAST, crop_prob=p), 2) for p in (0.0, 1e-12))
+    assert not torch.equal(plain["current"], drawn["current"])
     with pytest.raises(CatalogError, match="crop_prob"):
         TrainConfig(crop_prob=1.5)
 

@@ -34,8 +34,15 @@ from ggd_flow.toy import GENERATOR_VERSION, ToyConfig, generate, intrinsics
 STAMP_FILE = "toy.json"
 MOVERS_FILE = "movers.csv"
 log = logging.getLogger(__name__)
+RAW_FOLDER = "01_raw"
+"""Folder of the data directory where the ingest stage writes generated toy sequences, one subfolder each."""
 MAX_TUM_DEPTH_M = np.iinfo(np.uint16).max / TUM_DEPTH_SCALE
 """Deepest depth a TUM PNG can hold (13.1 m); deeper values are written as 0 (no measurement)."""
+
+
+def toy_folder(data_dir: Path, seq: str) -> Path:
+    """Where the ingest stage generates catalog sequence ``seq`` (``movers.csv`` and the rest) under ``data_dir``."""
+    return data_dir / RAW_FOLDER / seq
 
 
 def depth_to_tum_png(depth: np.ndarray) -> np.ndarray:

@@ -55,7 +55,7 @@ def read_clip(sequence: TrainingSequence, t: int, queue_length: int, stride: int
 
 
 MIN_CROP_PATCHES = 4
-"""A crop keeps at least this many patches per side (the depthwise convolution and Otsu need a grid)."""
+"""A crop keeps at least this many patches per side (room for the 3x3 depthwise convolution over the grid)."""
 
 
 def crop_clip(clip: dict, fraction: float, rng: np.random.Generator) -> dict:
