@@ -81,7 +81,7 @@ params:
     dis_finest_scale: 0      # finest pyramid level DIS refines on (0: full resolution); null keeps the preset's (medium: 1)
     dis_patch_size: 6        # DIS patch side (pixels); null keeps the preset's (medium: 12)
     dis_patch_stride: 3      # DIS patch stride (pixels); null keeps the preset's (medium: 8)
-    ego_motion: homography   # global motion removed from the flow: homography | fundamental | none
+    ego_motion: homography   # global motion removed from the flow: homography | fundamental | plane_parallax | none
     sample_step: 8           # stride (pixels) of the grid of flow correspondences the ego-motion is fitted to
     ransac_threshold: 1.0    # RANSAC inlier threshold in pixels
     seed: 0                  # OpenCV RNG seed set before each RANSAC fit (deterministic results)

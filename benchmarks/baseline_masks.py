@@ -1,6 +1,9 @@
 """Classical motion-mask baseline on DAVIS 2016: DIS flow -> ego-motion residual -> Otsu -> dilation.
 
-Reads the DAVIS frames and annotations directly (resized to long side 320, as ingest does), runs
+Reads the DAVIS frames and annotations directly (resized to long side 320, as ingest does), or with
+``--stored`` the ingested frames and ground-truth masks of catalog sequences under ``--data-dir`` (a
+sequence without masks, such as the static TUM excerpt, is scored against empty masks, so its
+``masked %`` is its false-positive share), runs
 the ggd_flow functions and prints J/F per sequence for each configuration given; lists of values
 (comma-separated) are swept, the flow being computed once per DIS setting. A DIS setting is a
 preset, optionally followed by ``@finest_scale/patch_size/patch_stride`` (``medium@0/6/3`` is the
@@ -10,6 +13,12 @@ flow stage's default; plain ``medium`` is OpenCV's preset).
     nice -n 10 .venv/bin/python benchmarks/baseline_masks.py --dis medium,medium@0/6/3 --radius 0,2
     nice -n 10 .venv/bin/python benchmarks/baseline_masks.py --dis ultrafast,fast,medium \
         --ego-motion homography,fundamental,none --half-cue 0.5,1,2 --radius 0,2,4
+
+The ego-motion sweep of docs/motion_cue.md (plane plus parallax) on the protocol's validation
+sequences (data prepared as in docs/gmm.md, "Protocol"):
+
+    nice -n 10 .venv/bin/python benchmarks/baseline_masks.py --ego-motion homography,plane_parallax \
+        --data-dir DATA --stored toy_walker,toy_crowd,toy_val_1,tum_desk,toy_static_val_1,toy_static_val_2 --per-sequence
 
 Frame 0 has no flow, so frames 1..N-1 are scored.
 """
@@ -50,6 +59,21 @@ def read_sequence(name: str, long_side: int) -> tuple[list[np.ndarray], list[np.
     return grays, masks
 
 
+def read_stored(catalog, name: str) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Grey frames and masks of an ingested catalog sequence (empty masks where it has none)."""
+    frames = catalog.dataset("frames", name)
+    if not frames.exists():
+        raise SystemExit(f"{frames.describe()} is missing: run ggd-flow ... run --stage ingest --seq {name} first")
+    stack = frames.load()  # [N, H, W, 3] uint8, lazy
+    grays = [to_gray(np.asarray(stack[index])) for index in range(stack.shape[0])]
+    gt = catalog.dataset("gt_masks", name)
+    if not gt.exists():
+        return grays, [np.zeros(grays[0].shape, bool)] * len(grays)
+    masks = gt.load()
+    return grays, [np.asarray(masks[index], bool) for index in range(masks.shape[0])]
+    return grays, masks
+
+
 def dis_estimator(setting: str) -> FlowEstimator:
     """``'medium'`` -> the preset; ``'medium@0/6/3'`` -> it with finest scale 0, patch 6, stride 3."""
     preset, _, overrides = setting.partition("@")
@@ -67,22 +91,36 @@ def main() -> None:
     parser.add_argument("--sequences", default="", help="comma-separated subset (default: all)")
     parser.add_argument("--long-side", type=int, default=320)
     parser.add_argument("--per-sequence", action="store_true", help="print every configuration's per-sequence table")
+    parser.add_argument("--stored", default="", help="comma-separated catalog sequences read from --data-dir instead of DAVIS")
+    parser.add_argument("--data-dir", default=None, help="with --stored: the pipeline's data folder")
+    parser.add_argument("--catalog", nargs="+", default=["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"],
+                        help="with --stored: catalogs over catalog.yaml that define those sequences")
     args = parser.parse_args()
-    if not DAVIS.exists():
+    if args.stored:
+        if not args.data_dir:
+            parser.error("--stored needs --data-dir")
+        from ggd_flow.engine.catalog import load_catalog
+
+        catalog = load_catalog([Path("catalog.yaml"), *map(Path, args.catalog)], data_dir=Path(args.data_dir))
+        names = args.stored.split(",")
+        read = lambda name: read_stored(catalog, name)  # noqa: E731
+    elif not DAVIS.exists():
         raise SystemExit(f"DAVIS 2016 not found at {DAVIS}")
+    else:
+        names = args.sequences.split(",") if args.sequences else sorted(p.name for p in (DAVIS / "JPEGImages" / "480p").iterdir())
+        read = lambda name: read_sequence(name, args.long_side)  # noqa: E731
     flows = args.dis.split(",")
     models = args.ego_motion.split(",")
     half_cues = [float(v) for v in args.half_cue.split(",")]
     radii = [int(v) for v in args.radius.split(",")]
     rule = BinarizeConfig(min_peak=args.min_peak, min_separation=args.min_separation)
-    names = args.sequences.split(",") if args.sequences else sorted(p.name for p in (DAVIS / "JPEGImages" / "480p").iterdir())
 
     tables: dict[tuple, dict[str, pd.DataFrame]] = {}
     flow_seconds = {flow: 0.0 for flow in flows}
     fit_seconds = {model: 0.0 for model in models}
     pairs = 0
     for name in names:
-        grays, gts = read_sequence(name, args.long_side)
+        grays, gts = read(name)
         pairs += len(grays) - 1
         for setting in flows:
             estimator = dis_estimator(setting)
@@ -104,7 +142,7 @@ def main() -> None:
                 tables.setdefault(key, {})[name] = sequence_scores(predicted, gts[1:], indices=range(1, len(gts)))[0]
 
     pd.set_option("display.width", 200)
-    print(f"{len(names)} sequences, {pairs} frame pairs at long side {args.long_side}; {rule}")
+    print(f"{len(names)} sequences, {pairs} frame pairs{'' if args.stored else f' at long side {args.long_side}'}; {rule}")
     for setting, seconds in flow_seconds.items():
         print(f"DIS {setting}: {1000 * seconds / pairs:.1f} ms/pair")
     for model in models:
@@ -114,11 +152,15 @@ def main() -> None:
         summary = summarise_mask_metrics(per_sequence)
         if index == 0 or args.per_sequence:
             print(f"\ndis={key[0]} ego_motion={key[1]} half_cue={key[2]} radius={key[3]}")
+            masked = {seq: 100 * table["pred_fraction"].mean() for seq, table in per_sequence.items()}
+            summary["masked %"] = summary["sequence"].map(masked)
             print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
         overall = summary.iloc[-1]
         empty = sum(int((table["pred_fraction"] == 0).sum()) for table in per_sequence.values())
         columns = ("dis", "ego_motion", "half_cue", "radius")
         summary_rows.append(dict(zip(columns, key), J=overall.J_mean, F=overall.F_mean, empty_masks=empty))
+        if args.stored:  # one mean over sequences with movers would mix in the static ones' J of 1 or 0 per frame
+            summary_rows[-1]["masked % (mean)"] = np.mean([100 * t["pred_fraction"].mean() for t in per_sequence.values()])
     print("\nall configurations (mean over sequences; empty_masks: frames given an empty mask):")
     print(pd.DataFrame(summary_rows).to_string(index=False, float_format=lambda v: f"{v:.3f}"))
 

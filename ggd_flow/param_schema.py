@@ -31,7 +31,7 @@ BACKBONES = ("alike-t", "alike-n", "alike-l", "dinov2_vits14", "dinov2_vits14_re
 """``ggd_flow.features.extract.BACKBONE_NAMES``, which imports torch (a test keeps the two equal)."""
 PRECISIONS = ("fp32", "bf16-autocast", "bf16")
 """``ggd_flow.features.extract.PRECISIONS`` (same)."""
-EGO_MOTION_MODELS = ("homography", "fundamental", "none")
+EGO_MOTION_MODELS = ("homography", "fundamental", "plane_parallax", "none")
 """``ggd_flow.motion.flow.EGO_MOTION_MODELS``, which imports OpenCV (same)."""
 DEVICES = one_of("cpu", "cuda")
 FRACTION = number(0, 1)

@@ -40,6 +40,7 @@ def run(ctx: StepContext) -> dict:
         dimension_names=("frame", "patch_row", "patch_col", "component"))
     valid = np.zeros(count, bool)
     inlier_fractions = []
+    parallax_frames = 0  # frames where plane plus parallax found an epipole (the rest: the homography)
     stream = (frames[index] for index in range(count))
     for index, motion in enumerate(ctx.progress(motion_frames(stream, config), total=count)):
         flow_out[index] = motion.flow.astype(np.float16)
@@ -48,6 +49,7 @@ def run(ctx: StepContext) -> dict:
         valid[index] = motion.valid
         if motion.valid:
             inlier_fractions.append(motion.inlier_fraction)
+            parallax_frames += motion.ego_motion == "plane_parallax"
     create_zarr_array(path, "valid", (count,), "bool", {"meaning": "True = the frame has a previous frame (False for frame 0)"},
                       dimension_names=("frame",))[:] = valid
     zarr.open_group(str(path), mode="a", zarr_format=3).attrs.update(
@@ -68,7 +70,10 @@ def run(ctx: StepContext) -> dict:
         }
     )
     mean_inliers = float(np.mean(inlier_fractions)) if inlier_fractions else 0.0
-    return {"frames": int(count), "valid_frames": int(valid.sum()), "mean_inlier_fraction": round(mean_inliers, 4)}
+    summary = {"frames": int(count), "valid_frames": int(valid.sum()), "mean_inlier_fraction": round(mean_inliers, 4)}
+    if config.ego_motion == "plane_parallax":
+        summary["plane_parallax_frames"] = parallax_frames
+    return summary
 
 
 STAGE = Stage(

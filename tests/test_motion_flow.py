@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -14,8 +15,11 @@ from ggd_flow.motion.flow import (
     EgoMotionFit,
     FlowConfig,
     FlowEstimator,
+    across_epipolar_lines,
     cue_scale,
     ego_motion_residual,
+    epipolar_directions,
+    fit_ego_motion,
     motion_cue,
     motion_frames,
     pool_to_grid,
@@ -162,6 +166,79 @@ def test_fundamental_residual_is_the_distance_to_the_epipolar_line():
         assert line[:2] @ back + line[2] == pytest.approx(0.0, abs=1e-3 * np.linalg.norm(line))
 
 
+def translation_flow(translation: tuple[float, float, float], mover_flow: tuple[float, float] = (0.0, 0.0)):
+    """Exact flow ``[240, 320, 2]`` of a camera translating by ``translation`` (metres, camera frame) in
+    front of a wall at 5 m with two boxes at 2 and 2.5 m (static, off the wall's plane, on either side
+    of the epipole) and a patch that adds ``mover_flow`` pixels to its own flow. Returns (flow, boxes
+    mask, mover mask, epipole in pixels)."""
+    height, width, focal = 240, 320, 280.0
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
+    depth = np.full((height, width), 5.0)
+    box = np.zeros((height, width), bool)
+    box[150:220, 30:130] = True
+    depth[box] = 2.0
+    box[20:80, 20:100] = True
+    depth[20:80, 20:100] = 2.5
+    mover = np.zeros((height, width), bool)
+    mover[150:210, 230:290] = True
+    tx, ty, tz = translation
+    # A point (X, Y, Z) moves to (X - tx, Y - ty, Z - tz) in the camera: project it.
+    x_cam, y_cam = (xs - width / 2) / focal * depth, (ys - height / 2) / focal * depth
+    new_depth = depth - tz
+    flow = np.stack([focal * (x_cam - tx) / new_depth + width / 2 - xs, focal * (y_cam - ty) / new_depth + height / 2 - ys], -1)
+    flow[mover] += mover_flow
+    epipole = np.array([focal * tx / tz + width / 2, focal * ty / tz + height / 2]) if tz else None
+    return flow.astype(np.float32), box, mover, epipole
+
+
+def test_plane_parallax_finds_the_epipole_and_explains_off_plane_static_points():
+    # The camera moves forward and a little sideways: the epipole is inside the image.
+    flow, box, mover, epipole = translation_flow((0.03, 0.01, 0.15), mover_flow=(3.0, -3.0))
+    residual, fit = ego_motion_residual(flow, FlowConfig(ego_motion="plane_parallax"))
+    assert fit.model == "plane_parallax" and fit.epipole.shape == (3,)
+    np.testing.assert_allclose(fit.epipole[:2] / fit.epipole[2], epipole, atol=3.0)
+    homography_residual, _ = ego_motion_residual(flow, FlowConfig(ego_motion="homography"))
+    magnitude, homography_magnitude = np.linalg.norm(residual, axis=-1), np.linalg.norm(homography_residual, axis=-1)
+    # The box's parallax is large after the wall's homography and gone across the epipolar lines.
+    assert np.median(homography_magnitude[box]) > 3.0 and np.median(magnitude[box]) < 0.1
+    assert np.median(magnitude[~box & ~mover]) < 0.1
+    # The mover moves across its epipolar lines (they run diagonally down-right there): its motion stays.
+    assert np.median(magnitude[mover]) > 2.0
+
+
+def test_plane_parallax_falls_back_to_the_homography():
+    config = FlowConfig(ego_motion="plane_parallax")
+    # Sideways camera: the epipole is at infinity, where a translating mover would fit as well.
+    flow, _, _, _ = translation_flow((0.1, 0.0, 0.0))
+    fit = fit_ego_motion(flow, config)
+    assert fit.model == "homography" and fit.epipole is None
+    residual, _ = ego_motion_residual(flow, config)
+    np.testing.assert_array_equal(residual, ego_motion_residual(flow, FlowConfig(ego_motion="homography"))[0])
+    # One plane and nothing off it: no parallax to explain.
+    yy, xx = np.mgrid[0:240, 0:320].astype(np.float32)
+    planar = np.stack([0.02 * xx + 1.0, 0.01 * yy - 0.5], -1).astype(np.float32)
+    assert fit_ego_motion(planar, config).model == "homography"
+
+
+def test_plane_parallax_fit_is_deterministic():
+    flow, _, _, _ = translation_flow((0.02, -0.01, 0.12), mover_flow=(4.0, 0.0))
+    config = FlowConfig(ego_motion="plane_parallax")
+    first, second = fit_ego_motion(flow, config), fit_ego_motion(flow, config)
+    np.testing.assert_array_equal(first.epipole, second.epipole)
+
+
+def test_across_epipolar_lines_keeps_the_perpendicular_part():
+    points = np.array([[10.0, 0.0], [0.0, 5.0], [3.0, 4.0]])
+    finite = np.array([0.0, 0.0, 1.0])  # the origin
+    directions = epipolar_directions(points, finite)
+    np.testing.assert_allclose(directions, points / np.linalg.norm(points, axis=1, keepdims=True))
+    residual = np.array([[2.0, 1.0], [1.0, -3.0], [4.0, -3.0]])
+    np.testing.assert_allclose(across_epipolar_lines(residual, directions), [[0.0, 1.0], [1.0, 0.0], [4.0, -3.0]], atol=1e-12)
+    at_infinity = np.array([1.0, 0.0, 0.0])  # horizontal lines everywhere
+    np.testing.assert_allclose(across_epipolar_lines(residual, epipolar_directions(points, at_infinity)),
+                               [[0.0, 1.0], [0.0, -3.0], [0.0, -3.0]], atol=1e-12)
+
+
 def test_none_model_and_failed_fit_leave_the_flow():
     flow = np.random.default_rng(0).standard_normal((40, 50, 2)).astype(np.float32)
     residual, fit = ego_motion_residual(flow, FlowConfig(ego_motion="none"))
@@ -185,6 +262,11 @@ def test_motion_frames_stream_frame0_and_determinism():
         assert frame.cue.shape == grid + (2,) and frame.cue.dtype == np.float32
     for a, b in zip(first, second):
         np.testing.assert_array_equal(a.residual, b.residual)
+    assert [frame.ego_motion for frame in first] == ["none", "homography", "homography"]
+    # A planar scene has no parallax: plane plus parallax reports (and removes) the homography alone.
+    parallax = list(motion_frames(iter(rgb), replace(config, ego_motion="plane_parallax")))
+    assert [frame.ego_motion for frame in parallax] == ["none", "homography", "homography"]
+    np.testing.assert_array_equal(parallax[1].residual, first[1].residual)
 
 
 def test_motion_frames_bad_frames_name_the_frame():

@@ -4,10 +4,12 @@ The pipeline per frame pair is
 
 1. DIS optical flow (OpenCV) on grey images, from frame t-1 to frame t, in pixels;
 2. a robust global motion model fitted (RANSAC) to a regular grid subsample of the flow's
-   correspondences: a homography (exact for camera rotation or a planar scene) or a fundamental
-   matrix (any static rigid scene, movers that slide along epipolar lines excepted);
+   correspondences: a homography (exact for camera rotation or a planar scene), a fundamental
+   matrix (any static rigid scene, movers that slide along epipolar lines excepted), or plane plus
+   parallax (the homography, then the epipole its off-plane residuals point at);
 3. the residual: for a homography, flow minus the homography-induced flow; for a fundamental
-   matrix, the vector from the epipolar line of the pixel to where the flow takes it;
+   matrix, the vector from the epipolar line of the pixel to where the flow takes it; for plane plus
+   parallax, the homography residual less its component along the line through the epipole;
 4. the cue: the residual in units of 1 % of the image diagonal, averaged over the feature patch grid.
 
 Frame 0 has no previous frame: everything is zero there and ``valid`` is False.
@@ -31,9 +33,20 @@ DIS_PRESETS = {
     "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
     "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
 }
-EGO_MOTION_MODELS = ("homography", "fundamental", "none")
+EGO_MOTION_MODELS = ("homography", "fundamental", "plane_parallax", "none")
 CUE_UNIT_OF_DIAGONAL = 0.01
 """The cue is the residual divided by this fraction of the image diagonal (4 px at 240x320)."""
+PARALLAX_MIN_SHARE = 0.05
+"""Plane plus parallax: share of the sampled correspondences the homography must leave off the plane
+(residual above the RANSAC threshold) before an epipole is sought; fewer is flow noise, not structure."""
+PARALLAX_MIN_SUPPORT = 0.6
+"""Plane plus parallax: share of those off-plane samples the epipole must explain to be used."""
+EPIPOLE_MAX_DISTANCE = 1.0
+"""Plane plus parallax: the epipole is used when it lies within this many image diagonals of the image
+centre (the camera moves towards or away from the scene, so the parallax is radial). A farther epipole
+is explained as well by a translating mover as by the scene (docs/motion_cue.md): the homography then."""
+EPIPOLE_HYPOTHESES = 300
+"""Two-sample epipole hypotheses RANSAC scores (each the meeting point of two residual lines)."""
 
 
 @dataclass(frozen=True)
@@ -50,13 +63,13 @@ class FlowConfig:
     dis_patch_stride: int | None = 3
     """Stride between those patches, pixels; None keeps the preset's (medium: 8)."""
     ego_motion: str = "homography"
-    """Global motion model removed from the flow: homography | fundamental | none."""
+    """Global motion model removed from the flow: homography | fundamental | plane_parallax | none."""
     sample_step: int = 8
     """Stride in pixels of the grid of flow correspondences the model is fitted to."""
     ransac_threshold: float = 1.0
     """RANSAC inlier threshold in pixels (reprojection error, or distance to the epipolar line)."""
     seed: int = 0
-    """Seed of OpenCV's RNG before each RANSAC fit, so results do not depend on earlier calls."""
+    """Seed of OpenCV's RNG before each RANSAC fit (and of the epipole's), so results do not depend on earlier calls."""
     patch_size: int = 14
     """Patch size of the feature grid the cue is pooled to (``features.patch_size``)."""
 
@@ -90,10 +103,12 @@ class EgoMotionFit(NamedTuple):
     """The global motion model fitted to one flow field."""
 
     model: str
-    """homography | fundamental | none (``none`` also when the fit failed)."""
+    """homography | fundamental | plane_parallax | none (``none`` also when the fit failed; a plane_parallax
+    config gives ``homography`` on frames where no epipole qualified)."""
     matrix: np.ndarray  # [3, 3] float64, maps frame t-1 pixels (homogeneous) to frame t
     inlier_fraction: float
     """Fraction of the sampled correspondences RANSAC kept (0 when the fit failed)."""
+    epipole: np.ndarray | None = None  # [3] float64, homogeneous, frame t pixels (plane_parallax only)
 
 
 class MotionFrame(NamedTuple):
@@ -104,6 +119,8 @@ class MotionFrame(NamedTuple):
     cue: np.ndarray  # [H', W', 2] float32, units of CUE_UNIT_OF_DIAGONAL * diagonal
     valid: bool
     inlier_fraction: float
+    ego_motion: str = "none"
+    """The model the residual removed on this frame (``EgoMotionFit.model``; ``none`` on frame 0)."""
 
 
 def to_gray(frame: np.ndarray) -> np.ndarray:
@@ -177,13 +194,82 @@ def fit_ego_motion(flow: np.ndarray, config: FlowConfig) -> EgoMotionFit:
         return identity
     # OpenCV's RANSAC draws from the global RNG: seed it so a fit depends only on its input.
     cv2.setRNGSeed(config.seed)
-    if config.ego_motion == "homography":
-        matrix, inliers = cv2.findHomography(src, dst, cv2.RANSAC, config.ransac_threshold, maxIters=2000, confidence=0.999)
-    else:
+    if config.ego_motion == "fundamental":
         matrix, inliers = cv2.findFundamentalMat(src, dst, cv2.FM_RANSAC, config.ransac_threshold, 0.999, 2000)
+    else:
+        matrix, inliers = cv2.findHomography(src, dst, cv2.RANSAC, config.ransac_threshold, maxIters=2000, confidence=0.999)
     if matrix is None or matrix.shape != (3, 3) or inliers is None:
         return identity
-    return EgoMotionFit(config.ego_motion, matrix.astype(np.float64), float(np.mean(inliers)))
+    if config.ego_motion == "fundamental":
+        return EgoMotionFit("fundamental", matrix.astype(np.float64), float(np.mean(inliers)))
+    homography = EgoMotionFit("homography", matrix.astype(np.float64), float(np.mean(inliers)))
+    if config.ego_motion == "plane_parallax":
+        epipole = fit_epipole(src.astype(np.float64), dst.astype(np.float64), homography.matrix, flow.shape[:2], config)
+        if epipole is not None:
+            return homography._replace(model="plane_parallax", epipole=epipole)
+    return homography
+
+
+def warp_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """``points: [..., 2]`` pixels mapped by the homography ``matrix: [3, 3]`` -> ``[..., 2] float64``."""
+    mapped = np.concatenate([points, np.ones(points.shape[:-1] + (1,))], axis=-1) @ matrix.T
+    denominator = mapped[..., 2:3]
+    return mapped[..., :2] / np.where(np.abs(denominator) < 1e-12, 1e-12, denominator)
+
+
+def epipolar_directions(points: np.ndarray, epipole: np.ndarray) -> np.ndarray:
+    """Unit directions ``[..., 2]`` of the lines joining ``points: [..., 2]`` (pixels) and the homogeneous
+    ``epipole: [3]`` (at infinity, ``epipole[2] == 0``, the lines are parallel to ``epipole[:2]``)."""
+    direction = points * epipole[2] - epipole[:2]  # (point - epipole / w) * w: finite and infinite alike
+    return direction / np.maximum(np.linalg.norm(direction, axis=-1, keepdims=True), 1e-12)
+
+
+def across_epipolar_lines(residual: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """``residual, directions: [..., 2]`` -> the residual less its component along ``directions``."""
+    along = np.sum(residual * directions, axis=-1, keepdims=True)
+    return residual - along * directions
+
+
+def fit_epipole(src: np.ndarray, dst: np.ndarray, homography: np.ndarray, frame_hw: tuple[int, int],
+                config: FlowConfig) -> np.ndarray | None:
+    """The epipole ``[3]`` (homogeneous, frame t pixels) the off-plane residuals point at, or None.
+
+    ``src, dst: [n, 2]`` sampled correspondences, ``homography: [3, 3]`` the plane's. After the plane is
+    removed, a static point's residual lies on the line through its warped position and the epipole
+    (plane plus parallax). RANSAC over pairs of residual lines (their crossing is a hypothesis), an inlier
+    being a residual whose component across the line to the hypothesis is under ``ransac_threshold``.
+    None when too few samples are off the plane, too few of them agree, or the epipole is farther than
+    ``EPIPOLE_MAX_DISTANCE`` diagonals from the image centre: there a translating mover's residuals fit
+    a far epipole as well as the scene's parallax does.
+    """
+    assert src.ndim == 2 and src.shape[1] == 2 and dst.shape == src.shape, f"expected [n, 2] points, got {src.shape}, {dst.shape}"
+    warped = warp_points(src, homography)
+    residual = dst - warped
+    off_plane = np.linalg.norm(residual, axis=1) > config.ransac_threshold
+    if off_plane.sum() < max(8, PARALLAX_MIN_SHARE * len(src)):
+        return None
+    warped, residual = warped[off_plane], residual[off_plane]
+    ones = np.ones((len(warped), 1))
+    lines = np.cross(np.concatenate([warped, ones], 1), np.concatenate([warped + residual, ones], 1))  # [m, 3]
+    rng = np.random.default_rng(config.seed)
+    first, second = rng.integers(0, len(lines), (2, EPIPOLE_HYPOTHESES))
+    hypotheses = np.cross(lines[first], lines[second])
+    norms = np.linalg.norm(hypotheses, axis=1)
+    hypotheses = hypotheses[norms > 1e-9] / norms[norms > 1e-9, None]  # parallel lines of one point: no crossing
+    if len(hypotheses) == 0:
+        return None
+    across = np.stack([np.linalg.norm(across_epipolar_lines(residual, epipolar_directions(warped, e)), axis=1)
+                       for e in hypotheses])  # [k, m]
+    inliers = across < config.ransac_threshold
+    best = int(np.argmax(inliers.sum(axis=1)))
+    if inliers[best].mean() < PARALLAX_MIN_SUPPORT:
+        return None
+    epipole = hypotheses[best]
+    centre = np.array([frame_hw[1] / 2, frame_hw[0] / 2])
+    if abs(epipole[2]) < 1e-12 or (np.linalg.norm(epipole[:2] / epipole[2] - centre)
+                                    > EPIPOLE_MAX_DISTANCE * np.hypot(*frame_hw)):
+        return None
+    return epipole * np.sign(epipole[2])
 
 
 def residual_flow(flow: np.ndarray, fit: EgoMotionFit) -> np.ndarray:
@@ -191,21 +277,24 @@ def residual_flow(flow: np.ndarray, fit: EgoMotionFit) -> np.ndarray:
 
     Homography/none: ``flow(p) - (H p - p)``. Fundamental: the vector from the epipolar line
     ``F p`` to ``p + flow(p)`` (its component along the line is parallax-ambiguous, so dropped).
+    Plane plus parallax: the homography residual less its component along the line from ``H p`` to
+    the epipole (the parallax of a static point off the plane lies along it).
     """
     assert flow.ndim == 3 and flow.shape[2] == 2, f"flow must be [H, W, 2], got {flow.shape}"
     pixels = pixel_grid(flow.shape[:2]).astype(np.float64)
-    homogeneous = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], axis=-1)  # [H, W, 3]
-    mapped = homogeneous @ fit.matrix.T
     if fit.model == "fundamental":
+        homogeneous = np.concatenate([pixels, np.ones(pixels.shape[:2] + (1,))], axis=-1)  # [H, W, 3]
+        mapped = homogeneous @ fit.matrix.T
         target = pixels + flow
         normal = mapped[..., :2]  # epipolar line a x + b y + c = 0 in frame t: normal (a, b)
         norm_sq = np.maximum(np.sum(normal**2, axis=-1), 1e-12)
         signed = (np.sum(normal * target, axis=-1) + mapped[..., 2]) / norm_sq
         return (signed[..., None] * normal).astype(np.float32)
-    denominator = mapped[..., 2:3]
-    denominator = np.where(np.abs(denominator) < 1e-12, 1e-12, denominator)
-    induced = mapped[..., :2] / denominator - pixels
-    return (flow - induced).astype(np.float32)
+    warped = warp_points(pixels, fit.matrix)
+    residual = flow - (warped - pixels)
+    if fit.model == "plane_parallax":
+        residual = across_epipolar_lines(residual, epipolar_directions(warped, fit.epipole))
+    return residual.astype(np.float32)
 
 
 def ego_motion_residual(flow: np.ndarray, config: FlowConfig) -> tuple[np.ndarray, EgoMotionFit]:
@@ -284,5 +373,5 @@ def motion_frames(frames: Iterable[np.ndarray], config: FlowConfig = FlowConfig(
                 )
             flow = estimator(prev_gray, gray)
             residual, fit = ego_motion_residual(flow, config)
-            yield MotionFrame(flow, residual, motion_cue(residual, config.patch_size), True, fit.inlier_fraction)
+            yield MotionFrame(flow, residual, motion_cue(residual, config.patch_size), True, fit.inlier_fraction, fit.model)
         prev_gray = gray
