@@ -2,7 +2,8 @@
 
 Cross-validation (``--folds 7``, the protocol of docs/gmm.md, "Protocol"): the 14 DAVIS sequences in
 folds of 2 (``ggd_flow.motion.protocol.davis_folds``); for each fold and variant a GMM is trained
-on the other DAVIS sequences but the next fold's pair, plus the 8 toy training sequences, early-stopped
+on the other DAVIS sequences but the next fold's pair, plus the toy training sequences (``--toy-train``,
+default the 8 of catalogs/davis.yaml), early-stopped
 on that pair plus toy_val_1, and scored (causally, with the catalog's ``masks:`` settings) on the fold's
 own pair and on the toy test seeds (``--toy-test``, default toy_test_101..103, which no decision used).
 The table gives DAVIS J and F as mean ± standard deviation over the 14 sequences (each scored by
@@ -176,7 +177,7 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
     folds = davis_folds(folds=args.folds)
     davis = [name for fold in folds for name in fold.test]
     data = {s: load_sequence(catalog, s, pixels=args.refine)
-            for s in davis + list(TOY_TRAIN + TOY_VALIDATION) + args.toy_test}
+            for s in davis + args.toy_train + list(TOY_VALIDATION) + args.toy_test}
     setup = GMMTrainingParams.from_params(params)
     radius = setup.val_dilation_radius
     options = MasksConfig.from_params(catalog.params_for(None)["masks"]).inference_options()
@@ -191,7 +192,7 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
     record("classical (DIS + homography + Otsu)", None, classical_masks(catalog, every, radius))
     record("empty mask", None, {s: [np.zeros(d.masks.shape[1:], bool)] * len(d) for s, d in every.items()})
     for index, fold in enumerate(folds):
-        train = [data[s] for s in fold.train + TOY_TRAIN]
+        train = [data[s] for s in [*fold.train, *args.toy_train]]
         val = [data[s] for s in fold.validation + TOY_VALIDATION]
         for name in args.variants:
             label = f"{name}, fold {index} (test {', '.join(fold.test)})"
@@ -245,6 +246,9 @@ def main() -> None:
     parser.add_argument("--minutes", type=float, default=5.0, help="training cap per variant")
     parser.add_argument("--steps", type=int, default=None, help="override gmm.steps")
     parser.add_argument("--toy-test", nargs="+", default=list(MOVERS_TEST))
+    parser.add_argument("--toy-train", nargs="+", default=list(TOY_TRAIN),
+                        help="with --folds: the toy sequences every fold trains on (default: catalogs/davis.yaml's 8; "
+                             "catalogs/toy_wide.yaml adds toy_wide_1..16)")
     parser.add_argument("--folds", type=int, default=0, help="cross-validate over DAVIS in this many folds (0: fixed split)")
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="none: baselines (and --shipped) only")
     parser.add_argument("--shipped", default=None, help="also score this shipped checkpoint (.pt), with and without its refiner")
@@ -280,6 +284,9 @@ def main() -> None:
     if out_dir:
         out_dir.mkdir(parents=True, exist_ok=True)
     if args.folds:
+        overlap = set(args.toy_train) & {*args.toy_test, *TOY_VALIDATION}
+        if overlap:
+            parser.error(f"--toy-train names {sorted(overlap)}, which validate or test; train on other sequences")
         unknown = [name for name in args.variants if name not in VARIANTS]
         if unknown:
             parser.error(f"unknown variants {unknown}; known: {list(VARIANTS)}")
