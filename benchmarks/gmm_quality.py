@@ -104,6 +104,7 @@ REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
     "refiner without RGB": ({"use_rgb": False}, {}),
     "refiner without residual": ({"use_residual": False}, {}),
     "refiner width 32": ({"width": 32}, {}),
+    "refiner width 8": ({"width": 8}, {}),  # a quarter of the hidden compute: speed margin for the masks stage
     "refiner, noisy GMM logits": ({}, {"logit_noise": 1.0, "logit_scale": 0.5}),
     "refiner with memory": ({"use_previous": True}, {}),
     "refiner dilations 1-3-9-27": ({"dilations": [1, 3, 9, 27]}, {}),
@@ -339,6 +340,8 @@ def main() -> None:
                                   setup.training, train,
                                   lambda r: evaluate_gmm(shipped, val, radius, r), log=lambda line: print(f"  [{name}] {line}", flush=True))
             minutes = (time.monotonic() - began) / 60
+            if out_dir:  # the shipped GMM with this refiner: benchmarks/masks_speed.py --model times it
+                torch.save({**checkpoint, "refiner": entry}, out_dir / f"{file_stem(name)}.pt")
             report(name, gmm_masks(shipped, tested, radius, load_refiner({"refiner": entry}, name)),
                    {"train min": minutes, "best step": entry["best_step"]})
 
