@@ -71,7 +71,6 @@ def read_stored(catalog, name: str) -> tuple[list[np.ndarray], list[np.ndarray]]
         return grays, [np.zeros(grays[0].shape, bool)] * len(grays)
     masks = gt.load()
     return grays, [np.asarray(masks[index], bool) for index in range(masks.shape[0])]
-    return grays, masks
 
 
 def dis_estimator(setting: str) -> FlowEstimator:

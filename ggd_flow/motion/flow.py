@@ -219,8 +219,9 @@ def warp_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
 
 def epipolar_directions(points: np.ndarray, epipole: np.ndarray) -> np.ndarray:
     """Unit directions ``[..., 2]`` of the lines joining ``points: [..., 2]`` (pixels) and the homogeneous
-    ``epipole: [3]`` (at infinity, ``epipole[2] == 0``, the lines are parallel to ``epipole[:2]``)."""
-    direction = points * epipole[2] - epipole[:2]  # (point - epipole / w) * w: finite and infinite alike
+    ``epipole: [..., 3]`` (broadcast against the points; at infinity, ``epipole[2] == 0``, the lines are
+    parallel to ``epipole[:2]``)."""
+    direction = points * epipole[..., 2:] - epipole[..., :2]  # (point - epipole / w) * w: finite and infinite alike
     return direction / np.maximum(np.linalg.norm(direction, axis=-1, keepdims=True), 1e-12)
 
 
@@ -258,8 +259,8 @@ def fit_epipole(src: np.ndarray, dst: np.ndarray, homography: np.ndarray, frame_
     hypotheses = hypotheses[norms > 1e-9] / norms[norms > 1e-9, None]  # parallel lines of one point: no crossing
     if len(hypotheses) == 0:
         return None
-    across = np.stack([np.linalg.norm(across_epipolar_lines(residual, epipolar_directions(warped, e)), axis=1)
-                       for e in hypotheses])  # [k, m]
+    directions = epipolar_directions(warped[None], hypotheses[:, None])  # [k, m, 2]
+    across = np.linalg.norm(across_epipolar_lines(residual[None], directions), axis=-1)  # [k, m]
     inliers = across < config.ransac_threshold
     best = int(np.argmax(inliers.sum(axis=1)))
     if inliers[best].mean() < PARALLAX_MIN_SUPPORT:
