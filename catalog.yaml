@@ -126,7 +126,7 @@ params:
     val_dilation_radius: ${masks.dilation_radius}  # dilation used when scoring validation masks
     refine: true             # then train the pixel refiner (frame RGB + dense residual sharpen the patch logits; docs/gmm.md)
     refiner:                 # its architecture (ggd_flow.motion.refine.RefinerConfig)
-      width: 16              # hidden channels
+      width: 8               # hidden channels (16 measured 0.004 J better, within the seed spread, and 1.5x slower; docs/gmm.md "Speed")
       dilations: [1, 2, 4, 8]  # one residual 3x3 conv per entry (receptive field 33 px)
       use_rgb: true          # image edges as input
       use_residual: true     # the flow stage's dense ego-motion residual as input

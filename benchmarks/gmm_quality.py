@@ -104,7 +104,7 @@ REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
     "refiner without RGB": ({"use_rgb": False}, {}),
     "refiner without residual": ({"use_residual": False}, {}),
     "refiner width 32": ({"width": 32}, {}),
-    "refiner width 8": ({"width": 8}, {}),  # a quarter of the hidden compute: speed margin for the masks stage
+    "refiner width 16": ({"width": 16}, {}),  # the default until 2026-12-23: four times the hidden compute
     "refiner, noisy GMM logits": ({}, {"logit_noise": 1.0, "logit_scale": 0.5}),
     "refiner with memory": ({"use_previous": True}, {}),
     "refiner dilations 1-3-9-27": ({"dilations": [1, 3, 9, 27]}, {}),

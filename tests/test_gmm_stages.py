@@ -59,7 +59,7 @@ def test_trained_model_checkpoint_records_its_provenance(trained):
     assert checkpoint["config"]["queue_length"] == 3 and checkpoint["cue"]["channels"] == 2
     assert "J" in checkpoint["metrics"] and "optimizer" not in checkpoint
     refiner = checkpoint["refiner"]
-    assert refiner["config"]["width"] == 16 and refiner["train_config"]["crop"] == 48
+    assert refiner["config"]["width"] == 8 and refiner["train_config"]["crop"] == 48
     assert [h["step"] for h in refiner["history"]] == [0, 4, 8]
     assert refiner["history"][0]["val_J"] == pytest.approx(checkpoint["metrics"]["J"])  # step 0: the GMM alone
     assert not (trained / "models" / "gmm" / "alike-n.resume.pt").exists()

@@ -295,11 +295,11 @@ SPLIT = {"train_sequences": ["a"], "val_sequences": ["b"]}
 
 def test_gmm_block_is_sorted_into_its_sections():
     params = GMMTrainingParams.from_params({**SPLIT, "use_cue": False, "queue_length": 4, "lr": 0.1, "refine": True,
-                                            "refiner": {"width": 8, "dilations": [1, 3]}, "refiner_training": {"steps": 5}})
+                                            "refiner": {"width": 12, "dilations": [1, 3]}, "refiner_training": {"steps": 5}})
     config = params.model_config(128)
     assert config.cue_channels == 0 and config.queue_length == 4 and config.feature_dim == 128
     assert params.training == TrainConfig(lr=0.1) and params.train_sequences == ("a",)
-    assert params.refiner.width == 8 and params.refiner.dilations == (1, 3) and params.refiner_training.steps == 5
+    assert params.refiner.width == 12 and params.refiner.dilations == (1, 3) and params.refiner_training.steps == 5
     assert params.datasets == ("features", "flow", "gt_masks", "frames") and not params.uses_dense_flow
     defaults = GMMTrainingParams.from_params(SPLIT)  # defaults live in the dataclasses, not in the stage
     assert defaults.use_cue and defaults.val_dilation_radius == 2 and defaults.model_config(4) == GMMConfig(feature_dim=4)

@@ -48,7 +48,7 @@ RGB_CHANNELS = 3
 class RefinerConfig:
     """Architecture of the pixel refiner (catalog block ``gmm.refiner:``)."""
 
-    width: int = 16
+    width: int = 8
     """Channels of the hidden layers."""
     dilations: tuple[int, ...] = (1, 2, 4, 8)
     """One residual 3x3 convolution per entry, with that dilation (receptive field 1 + 2 (1 + sum))."""
@@ -153,7 +153,7 @@ class MaskRefiner(nn.Module):
         rgb: torch.Tensor | None = None,  # [B, 3, H, W] frame, RGB in [0, 1]
         previous: torch.Tensor | None = None,  # [B, 1, H, W] own probability of frame t-1, warped to t
     ) -> torch.Tensor:  # [B, 1, H, W] refined logits
-        # Channels-last: oneDNN runs these 16-channel convolutions about 1.3x faster than on NCHW.
+        # Channels-last: oneDNN runs these narrow convolutions 1.3-2x faster than on NCHW (widths 8 and 16).
         x = self.inputs(logits, residual, rgb, previous).contiguous(memory_format=torch.channels_last)
         hidden = F.relu_(self.inp(x))
         for block in self.blocks:
