@@ -108,6 +108,10 @@ REFINER_VARIANTS: dict[str, tuple[dict, dict]] = {
     "refiner, noisy GMM logits": ({}, {"logit_noise": 1.0, "logit_scale": 0.5}),
     "refiner with memory": ({"use_previous": True}, {}),
     "refiner dilations 1-3-9-27": ({"dilations": [1, 3, 9, 27]}, {}),
+    # the rule until 2026-12-24: early-stopped and kept on validation J alone
+    "refiner select J": ({}, {"select_on": "J"}),
+    # all 4000 steps, the best mean of J and boundary F kept (the default rule; it stops at 4000 either way)
+    "refiner select JF, patience 8": ({}, {"select_on": "JF", "patience": 8}),
 }
 """Refiner variant name -> overrides of the catalog's ``gmm.refiner:`` and ``gmm.refiner_training:`` blocks."""
 

@@ -14,7 +14,7 @@ on the stored features, flow and frames, exactly as the masks stage runs it. Per
 sequence: static scenes give the mean masked share, frames 0-5 one by one, frames >= 12, the share
 of empty frames and the share the nothing-moves rule empties (on the final probability; the rest of
 the empty frames are emptied by ``masks.refiner_reach``'s rule on the GMM's own probability);
-sequences with movers give J (mean, frames 0-11, frames >= 12) and the false-positive share of
+sequences with movers give J (mean, frames 0-11, frames >= 12), boundary F and the false-positive share of
 the pixels, and for toy sequences J on the frames where a visible mover stands still (paused) and
 on the others (the generator's ``movers.csv``). ``--out`` writes every frame's numbers to a parquet file.
 """
@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
 from ggd_flow.io.toy_writer import MOVERS_FILE, toy_folder  # noqa: E402
-from ggd_flow.metrics.masks import jaccard  # noqa: E402
+from ggd_flow.metrics.masks import boundary_f_measure, jaccard  # noqa: E402
 from ggd_flow.motion.infer import load_gmm, load_refiner, predict_stored_sequence  # noqa: E402
 from ggd_flow.motion.masks import MasksConfig, shipped_model_path  # noqa: E402
 from ggd_flow.motion.postprocess import nothing_moves  # noqa: E402
@@ -58,14 +58,15 @@ def parse_variant(text: str) -> tuple[str, dict]:
 
 def frame_rows(predictions, truth) -> list[dict]:
     """One row per frame: masked share, whether the rule empties it, and with ``truth`` ``[N, H, W]``
-    bool (or None) its J and false-positive share."""
+    bool (or None) its J, boundary F and false-positive share."""
     rows = []
     for index, prediction in enumerate(predictions):
         row = {"index": index, "masked": float(prediction.mask.mean()), "empty": not prediction.mask.any(),
                "rule": nothing_moves(prediction.prob)}
         if truth is not None:
             gt = np.asarray(truth[index], bool)
-            row.update(J=jaccard(prediction.mask, gt), FP=float((prediction.mask & ~gt).mean()))
+            row.update(J=jaccard(prediction.mask, gt), F=boundary_f_measure(prediction.mask, gt),
+                       FP=float((prediction.mask & ~gt).mean()))
         rows.append(row)
     return rows
 
@@ -88,7 +89,7 @@ def static_summary(table: pd.DataFrame) -> dict:
 
 
 def movers_summary(table: pd.DataFrame) -> dict:
-    summary = {"J": table.J.mean(), f"J f<{SETTLED}": table.J.iloc[:SETTLED].mean(), f"J f>={SETTLED}": table.J.iloc[SETTLED:].mean(),
+    summary = {"J": table.J.mean(), "F": table.F.mean(), f"J f<{SETTLED}": table.J.iloc[:SETTLED].mean(), f"J f>={SETTLED}": table.J.iloc[SETTLED:].mean(),
                "J f0": table.J.iloc[0], "FP %": 100 * table.FP.mean(), f"FP f<{SETTLED} %": 100 * table.FP.iloc[:SETTLED].mean()}
     if "paused" in table:  # toy: a mover in view stands still, or every mover in view moves
         summary.update({"paused frames %": 100 * table.paused.mean(), "J paused": table.J[table.paused].mean(),

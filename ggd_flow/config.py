@@ -47,9 +47,12 @@ def config_from_dict(cls: type[ConfigT], values: dict[str, Any], where: str, err
     return cls(**values)
 
 
-def require_numbers(config: Any, where: str) -> None:
-    """Raise CatalogError unless every field of the dataclass ``config`` is an int or float (not a bool)."""
+def require_numbers(config: Any, where: str, skip: tuple[str, ...] = ()) -> None:
+    """Raise CatalogError unless every field of the dataclass ``config`` but those named in ``skip`` is
+    an int or float (not a bool)."""
     for f in fields(config):
+        if f.name in skip:
+            continue
         value = getattr(config, f.name)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise CatalogError(f"{where}.{f.name} is {value!r}; it must be a number (default {f.default})")

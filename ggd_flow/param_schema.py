@@ -33,6 +33,8 @@ PRECISIONS = ("fp32", "bf16-autocast", "bf16")
 """``ggd_flow.features.extract.PRECISIONS`` (same)."""
 EGO_MOTION_MODELS = ("homography", "fundamental", "plane_parallax", "none")
 """``ggd_flow.motion.flow.EGO_MOTION_MODELS``, which imports OpenCV (same)."""
+REFINER_SELECTION = ("J", "JF")
+"""``ggd_flow.motion.training_config.REFINER_SELECTION``, which imports torch (same)."""
 DEVICES = one_of("cpu", "cuda")
 FRACTION = number(0, 1)
 WEIGHT = number(0)
@@ -115,6 +117,7 @@ KEYS = {
     "gmm.refiner_training.lr": RATE,
     "gmm.refiner_training.eval_every": COUNT,
     "gmm.refiner_training.patience": whole_number(0),
+    "gmm.refiner_training.select_on": one_of(*REFINER_SELECTION),
     "gmm.refiner_training.logit_noise": WEIGHT,
     "gmm.refiner_training.logit_scale": WEIGHT,
     "gmm.refiner_training.toy_fraction": FRACTION,

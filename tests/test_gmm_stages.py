@@ -60,6 +60,8 @@ def test_trained_model_checkpoint_records_its_provenance(trained):
     assert "J" in checkpoint["metrics"] and "optimizer" not in checkpoint
     refiner = checkpoint["refiner"]
     assert refiner["config"]["width"] == 8 and refiner["train_config"]["crop"] == 48
+    assert refiner["train_config"]["select_on"] == "JF"  # the catalog's rule reaches the stage
+    assert refiner["metrics"]["JF"] == pytest.approx(max(h["val_JF"] for h in refiner["history"]))
     assert [h["step"] for h in refiner["history"]] == [0, 4, 8]
     assert refiner["history"][0]["val_J"] == pytest.approx(checkpoint["metrics"]["J"])  # step 0: the GMM alone
     assert not (trained / "models" / "gmm" / "alike-n.resume.pt").exists()

@@ -24,7 +24,7 @@ from ggd_flow.motion.clips import (
 )
 from ggd_flow.motion.fit import ResumeFile, fit_motion_model
 from ggd_flow.motion.losses import bce_loss, combined_loss, dice_loss, l1_loss
-from ggd_flow.motion.train import train_gmm
+from ggd_flow.motion.train import EarlyStopping, train_gmm
 from ggd_flow.motion.training_config import GMMTrainingParams, TrainConfig
 from ggd_flow.motion.training_data import (
     TrainingSequence,
@@ -385,3 +385,17 @@ def test_fit_keeps_a_resume_file_and_ignores_one_of_other_settings(tmp_path):
     assert any("ignoring" in line and "other settings" in line for line in lines)
     resume.discard()
     assert resume.load() is None
+
+
+def test_early_stopping_keeps_the_best_of_its_metric():
+    scores = iter([{"J": 0.5, "JF": 0.4}, {"J": 0.6, "JF": 0.3}, {"J": 0.4, "JF": 0.45}])
+    model = torch.nn.Linear(1, 1)
+    by_jf, by_j = EarlyStopping(metric="JF"), EarlyStopping()
+    for step, metrics in enumerate(scores, start=1):
+        by_jf.step = by_j.step = step
+        by_jf.evaluate(model, lambda _: metrics, 0.0)
+        by_j.evaluate(model, lambda _: metrics, 0.0)
+    assert (by_jf.best["step"], by_jf.best["score"], by_jf.stale) == (3, 0.45, 0)
+    assert (by_j.best["step"], by_j.best["score"], by_j.stale) == (2, 0.6, 1)
+    with pytest.raises(KeyError, match=r"early stopping on 'JF', but validation returned only \['J'\]"):
+        EarlyStopping(metric="JF").evaluate(model, lambda _: {"J": 0.5}, 0.0)

@@ -33,10 +33,12 @@ def test_no_declaration_is_left_over():
 def test_restated_choices_match_their_modules():
     from ggd_flow.features.extract import BACKBONE_NAMES, PRECISIONS
     from ggd_flow.motion.flow import DIS_PRESETS, EGO_MOTION_MODELS
+    from ggd_flow.motion.training_config import REFINER_SELECTION
     from ggd_flow import param_schema
 
     assert param_schema.BACKBONES == BACKBONE_NAMES and param_schema.PRECISIONS == PRECISIONS
     assert param_schema.EGO_MOTION_MODELS == EGO_MOTION_MODELS and tuple(param_schema.FLOW_PRESETS) == tuple(DIS_PRESETS)
+    assert param_schema.REFINER_SELECTION == REFINER_SELECTION
 
 
 def test_the_default_catalog_passes_its_own_declarations(tmp_path):

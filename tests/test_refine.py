@@ -81,6 +81,8 @@ def test_wrong_inputs_are_refused_by_name():
         RefinerTrainConfig(lr="fast")
     with pytest.raises(CatalogError, match=r"unknown key\(s\) \['step'\] in params.gmm.refiner_training"):
         RefinerTrainConfig.from_dict({"step": 3})
+    with pytest.raises(CatalogError, match=r"refiner_training.select_on is 'F'; use one of \['J', 'JF'\]"):
+        RefinerTrainConfig(select_on="F")
 
 
 def test_residual_encoding_is_the_documented_formula():
@@ -245,7 +247,23 @@ def test_training_learns_pixel_boundaries_the_patch_grid_cannot_draw():
     assert alone < 0.5 and entry["metrics"]["J"] > 0.8 and entry["best_step"] > 0
     assert set(entry) == {"config", "train_config", "state_dict", "metrics", "step", "best_step", "history"}
     refiner = load_refiner({"refiner": entry}, "test")
-    assert evaluate_gmm(gmm, val, 0, refiner)["J"] == pytest.approx(entry["metrics"]["J"])
+    scores = evaluate_gmm(gmm, val, 0, refiner)
+    assert scores["J"] == pytest.approx(entry["metrics"]["J"])
+    assert 0 < scores["F"] <= 1 and scores["JF"] == pytest.approx((scores["J"] + scores["F"]) / 2)
+    assert {"val_J", "val_F", "val_JF"} <= set(entry["history"][-1])
+
+
+def test_selection_on_jf_keeps_the_best_mean_of_j_and_f():
+    """The refiner kept is the one of the pass with the best ``select_on`` score, which J alone may rank lower."""
+    gmm, val, _ = trained_refiner(steps=60)
+    torch.manual_seed(0)
+    config = RefinerTrainConfig(steps=60, batch_size=4, crop=24, lr=1e-2, eval_every=20, patience=10, select_on="JF")
+    train = [pixel_sequence("a", 24, 0), pixel_sequence("b", 24, 1)]
+    entry = train_refiner(gmm, RefinerConfig(width=8, dilations=(1, 2), use_previous=False), config, TrainConfig(), train,
+                          lambda refiner: evaluate_gmm(gmm, val, 0, refiner), log=lambda _: None)
+    history = entry["history"]
+    best = max(history, key=lambda h: h["val_JF"])
+    assert entry["best_step"] == best["step"] and entry["metrics"]["JF"] == pytest.approx(best["val_JF"])
 
 
 def test_sequence_logits_are_the_causal_stream():

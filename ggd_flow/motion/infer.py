@@ -6,7 +6,7 @@ logits at pixel level when the checkpoint has a refiner (``refine``; with its me
 its own output of the frame before), applies the sigmoid and
 binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``).
 ``predict_stored_sequence`` is the same over a sequence's stored artifacts (the masks stage), and
-``evaluate_gmm`` the validation J that training early-stops on.
+``evaluate_gmm`` the validation scores (J, boundary F, their mean) that training early-stops on.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from ggd_flow.errors import GGDError, InputDataError
-from ggd_flow.metrics.masks import dilate, jaccard
+from ggd_flow.metrics.masks import boundary_f_measure, dilate, jaccard
 from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits, upsample_logits
 from ggd_flow.motion.masks import QUEUE_PADDINGS
 from ggd_flow.motion.postprocess import binarize, moving_threshold, regions_touching
@@ -243,12 +243,14 @@ def predict_training_sequence(
 def evaluate_gmm(
     model: GMM, sequences: Iterable[TrainingSequence], dilation_radius: int, refiner: MaskRefiner | None = None
 ) -> dict[str, float]:
-    """Validation J: mean over sequences of the per-frame IoU (both empty = 1) of the causal masks."""
-    per_sequence = []
+    """Validation scores of the causal masks, each the mean over sequences of a per-frame mean: ``J``
+    (IoU, both empty = 1), ``F`` (DAVIS boundary F-measure) and ``JF``, their mean (DAVIS's ranking)."""
+    per_sequence = []  # [J, F] of each sequence
     for sequence in sequences:
-        scores = [
-            jaccard(prediction.mask, np.asarray(sequence.masks[i], bool))
-            for i, prediction in enumerate(predict_training_sequence(model, sequence, dilation_radius, refiner))
-        ]
-        per_sequence.append(float(np.mean(scores)))
-    return {"J": float(np.mean(per_sequence)) if per_sequence else 0.0}
+        scores = []
+        for i, prediction in enumerate(predict_training_sequence(model, sequence, dilation_radius, refiner)):
+            truth = np.asarray(sequence.masks[i], bool)
+            scores.append((jaccard(prediction.mask, truth), boundary_f_measure(prediction.mask, truth)))
+        per_sequence.append(np.mean(scores, axis=0))
+    j, f = np.mean(per_sequence, axis=0) if per_sequence else (0.0, 0.0)
+    return {"J": float(j), "F": float(f), "JF": float((j + f) / 2)}

@@ -124,7 +124,7 @@ def train_refiner(
     validate: Callable[[MaskRefiner], dict],
     log: Callable[[str], None] = print,
 ) -> dict:
-    """Train a refiner on the frozen ``gmm``'s outputs, early-stopped on ``validate(refiner)["J"]``
+    """Train a refiner on the frozen ``gmm``'s outputs, early-stopped on ``validate(refiner)[config.select_on]``
     (the loop of :func:`ggd_flow.motion.train.run_early_stopping`, as the GMM's).
 
     Returns the checkpoint entry ``{"config", "train_config", "state_dict" (best), "metrics",
@@ -136,9 +136,9 @@ def train_refiner(
     optimizer = torch.optim.AdamW(refiner.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: cosine_decay(s, config.steps))
     logits = {s.name: sequence_logits(gmm, s) for s in train_sequences}
-    state = EarlyStopping()
+    state = EarlyStopping(metric=config.select_on)
     metrics = state.evaluate(refiner, validate, float("nan"))
-    log(f"refiner step 0 (GMM alone) val J {metrics['J']:.3f}")
+    log("refiner step 0 (GMM alone) val " + " ".join(f"{k} {v:.3f}" for k, v in metrics.items()))
 
     def loss_at(step: int) -> torch.Tensor:  # the crops of step s + 1: the refiner's steps are numbered from 1
         batch = sample_crops(train_sequences, logits, refiner_config, config, step + 1)

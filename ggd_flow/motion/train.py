@@ -41,18 +41,22 @@ class EarlyStopping:
     """Optimiser steps done."""
     history: list[dict] = field(default_factory=list)
     """One record per validation pass: ``step``, ``loss`` (mean since the pass before), ``val_<metric>``."""
-    best: dict = field(default_factory=lambda: {"J": -1.0, "step": 0, "metrics": {}, "state_dict": {}})
-    """Best validation ``J``, its ``step``, ``metrics`` and the model's ``state_dict`` then."""
+    best: dict = field(default_factory=lambda: {"score": -1.0, "step": 0, "metrics": {}, "state_dict": {}})
+    """Best validation ``score`` (of ``metric``), its ``step``, ``metrics`` and the model's ``state_dict`` then."""
     stale: int = 0
     """Validation passes since the best one."""
+    metric: str = "J"
+    """The validation metric the best model is kept on (a key of what ``validate`` returns; higher is better)."""
 
     def evaluate(self, model: nn.Module, validate: Callable[[nn.Module], dict], loss: float) -> dict[str, float]:
-        """Validate ``model`` (in eval mode) at the current step, record it, keep it if its J is the best."""
+        """Validate ``model`` (in eval mode) at the current step, record it, keep it if its ``metric`` is the best."""
         model.eval()
         metrics = {k: float(v) for k, v in validate(model).items()}
+        if self.metric not in metrics:
+            raise KeyError(f"early stopping on '{self.metric}', but validation returned only {sorted(metrics)}")
         self.history.append({"step": self.step, "loss": loss, **{f"val_{k}": v for k, v in metrics.items()}})
-        if metrics["J"] > self.best["J"]:
-            self.best = {"J": metrics["J"], "step": self.step, "metrics": metrics,
+        if metrics[self.metric] > self.best["score"]:
+            self.best = {"score": metrics[self.metric], "step": self.step, "metrics": metrics,
                          "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()}}
             self.stale = 0
         else:
@@ -84,7 +88,7 @@ def run_early_stopping(
     log: Callable[[str], None] = print,
 ) -> EarlyStopping:
     """Optimise from ``state.step`` to ``steps``, validating every ``eval_every`` steps (and at the
-    last step or a cap); stop after ``patience`` passes without a better ``validate(model)["J"]``,
+    last step or a cap); stop after ``patience`` passes without a better ``validate(model)[state.metric]``,
     after ``max_minutes`` or after ``max_steps`` steps (0: no cap; the schedule still spans ``steps``).
 
     ``loss_at(s)`` is the loss of step ``s`` (0-based: steps done before it), computed with the
@@ -110,8 +114,9 @@ def run_early_stopping(
             continue
         metrics = state.evaluate(model, validate, float(np.mean(window_losses)))
         window_losses = []
-        log(f"{name} step {state.step}/{steps} loss {state.history[-1]['loss']:.4f} val J {metrics['J']:.3f}"
-            f" (best {state.best['J']:.3f} at {state.best['step']}, {time.monotonic() - began:.0f} s)")
+        shown = " ".join(f"{k} {v:.3f}" for k, v in metrics.items())
+        log(f"{name} step {state.step}/{steps} loss {state.history[-1]['loss']:.4f} val {shown}"
+            f" (best {state.metric} {state.best['score']:.3f} at {state.best['step']}, {time.monotonic() - began:.0f} s)")
         if after_evaluation is not None:
             after_evaluation(state)
         if state.stale >= patience or out_of_budget:
@@ -187,7 +192,7 @@ def train_gmm(
     model = GMM(model_config)
     optimizer = torch.optim.AdamW(model.parameters(), lr=train_config.lr, weight_decay=train_config.weight_decay)
     schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: cosine_decay(s, train_config.steps))
-    state = EarlyStopping(best={"J": -1.0, "step": 0, "metrics": {}, "state_dict": model.state_dict()})
+    state = EarlyStopping(best={"score": -1.0, "step": 0, "metrics": {}, "state_dict": model.state_dict()})
     if resume is not None:
         if resume.get("config") != model_config.to_dict() or resume.get("train_config") != asdict(train_config):
             raise CatalogError("gmm_train: the checkpoint to resume was made with other settings; delete it to start over")
@@ -195,7 +200,7 @@ def train_gmm(
         optimizer.load_state_dict(resume["optimizer"])
         state.step, state.history = int(resume["step"]), list(resume["history"])
         schedule.last_epoch = state.step
-        state.best = {"J": float(resume["metrics"]["J"]), "step": int(resume["best_step"]),
+        state.best = {"score": float(resume["metrics"][state.metric]), "step": int(resume["best_step"]),
                       "metrics": dict(resume["metrics"]), "state_dict": resume["state_dict"]}
         state.stale = sum(1 for h in state.history if h["step"] > state.best["step"])  # passes without improvement
 

@@ -21,6 +21,8 @@ from ggd_flow.motion.training_data import training_datasets
 
 MODEL_KEYS = frozenset(f.name for f in fields(GMMConfig)) - {"feature_dim", "cue_channels"}
 """Keys of the ``gmm:`` block that set the architecture (the feature and cue channels come from the data)."""
+REFINER_SELECTION = ("J", "JF")
+"""Validation scores a refiner can be selected on (``ggd_flow.motion.infer.evaluate_gmm`` returns both)."""
 
 
 @dataclass(frozen=True)
@@ -131,7 +133,11 @@ class RefinerTrainConfig:
     eval_every: int = 500
     """Steps between validation passes."""
     patience: int = 3
-    """Stop after this many validation passes without a better validation J."""
+    """Stop after this many validation passes without a better ``select_on`` score."""
+    select_on: str = "JF"
+    """Validation score the refiner is early-stopped and selected on: ``JF`` (the mean of J and the
+    boundary F-measure, DAVIS's ranking; the refiner's job is outlines) or ``J`` (region IoU, the GMM's;
+    it kept an earlier refiner with 0.04 lower F at equal J, docs/gmm.md)."""
     flip_prob: float = 0.5
     """Probability of a horizontal flip of a crop (the residual's x component negated)."""
     logit_noise: float = 0.0
@@ -152,11 +158,13 @@ class RefinerTrainConfig:
     refiner and every refiner measured in docs/gmm.md trained without clipping (the GMM clips at 1)."""
 
     def __post_init__(self) -> None:
-        require_numbers(self, "gmm.refiner_training")
+        require_numbers(self, "gmm.refiner_training", skip=("select_on",))
         if min(self.steps, self.batch_size, self.crop, self.eval_every, self.unroll) < 1:
             raise CatalogError("gmm.refiner_training: steps, batch_size, crop, eval_every and unroll must be >= 1")
         if self.grad_clip < 0:
             raise CatalogError(f"gmm.refiner_training.grad_clip is {self.grad_clip}; use 0 (no clipping) or a positive norm")
+        if self.select_on not in REFINER_SELECTION:
+            raise CatalogError(f"gmm.refiner_training.select_on is {self.select_on!r}; use one of {list(REFINER_SELECTION)}")
 
     @classmethod
     def from_dict(cls, values: dict) -> "RefinerTrainConfig":
