@@ -1,4 +1,5 @@
-"""benchmarks/masks_start.py: which toy frames count as paused (a mover in view stands still)."""
+"""benchmarks/masks_start.py: which toy frames count as paused (a mover in view stands still), and the
+per-frame scores."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-from masks_start import paused_frames  # noqa: E402
+from ggd_flow.metrics.masks import boundary_f_measure, jaccard  # noqa: E402
+from ggd_flow.motion.infer import FramePrediction  # noqa: E402
+from masks_start import frame_rows, paused_frames  # noqa: E402
 
 
 def test_a_frame_is_paused_when_a_visible_mover_stands_still(tmp_path):
@@ -22,3 +25,15 @@ def test_a_frame_is_paused_when_a_visible_mover_stands_still(tmp_path):
         "3,0.3,0,0,0.0,70,0,0,0,0\n")  # frame 3 is beyond the scored frames below
     np.testing.assert_array_equal(paused_frames(csv, 3), [False, True, False])
     assert paused_frames(tmp_path / "absent.csv", 3) is None  # not a toy sequence
+
+
+def test_frame_rows_score_j_f_and_false_positives_per_frame():
+    truth = np.zeros((2, 20, 20), bool)
+    truth[:, 5:15, 5:15] = True
+    mask = np.zeros((20, 20), bool)
+    mask[6:16, 5:15] = True  # one row off
+    prob = mask.astype(np.float32)
+    rows = frame_rows([FramePrediction(prob, mask), FramePrediction(prob * 0, mask & False)], truth)
+    assert rows[0]["J"] == jaccard(mask, truth[0]) and rows[0]["F"] == boundary_f_measure(mask, truth[0])
+    assert rows[0]["FP"] == 10 / 400 and rows[1]["J"] == 0.0 and rows[1]["F"] == 0.0 and rows[1]["empty"]
+    assert "J" not in frame_rows([FramePrediction(prob, mask)], None)[0]  # a static scene: no truth
