@@ -138,7 +138,7 @@ params:
       lr: 0.001              # AdamW learning rate, cosine decay to 5 %
       eval_every: 500        # steps between validation passes (early stopping)
       patience: 3            # validation passes without improvement before stopping
-      select_on: JF          # validation score to early-stop and keep the best refiner on: J | JF (mean of J and boundary F; J measured 0.04 lower F)
+      select_on: JF          # validation score the refiner is early-stopped and kept on: J | JF (mean of J and boundary F; J kept one with 0.04 lower F)
       logit_noise: 0.0       # Gaussian noise on the GMM's patch logits of a crop (its training-set outputs are too good)
       logit_scale: 0.0       # patch logits of a crop scaled by exp(u), u uniform in +-logit_scale
       toy_fraction: ${gmm.toy_fraction}  # fraction of crops from toy sequences
