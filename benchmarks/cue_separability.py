@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from scipy.stats import rankdata
+from scipy.stats import mannwhitneyu
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -40,14 +40,14 @@ from ggd_flow.motion.protocol import davis_folds  # noqa: E402
 
 
 def roc_auc(positive: np.ndarray, score: np.ndarray) -> float:
-    """ROC AUC of ``score [n]`` for the labels ``positive [n] bool`` (Mann-Whitney, ties counted half)."""
+    """ROC AUC of ``score [n]`` for the labels ``positive [n] bool``: the Mann-Whitney U of the positives'
+    scores against the negatives', over the number of pairs (ties count half); NaN with one class only."""
     assert positive.shape == score.shape and positive.ndim == 1, f"labels {positive.shape} and scores {score.shape} must be one [n]"
     count_pos = int(positive.sum())
     count_neg = len(positive) - count_pos
     if count_pos == 0 or count_neg == 0:
         return float("nan")
-    ranks = rankdata(score)
-    return float((ranks[positive].sum() - count_pos * (count_pos + 1) / 2) / (count_pos * count_neg))
+    return float(mannwhitneyu(score[positive], score[~positive], method="asymptotic").statistic / (count_pos * count_neg))
 
 
 def baseline_residual_magnitude(frames: np.ndarray, baseline: int, config: FlowConfig) -> list[np.ndarray]:

@@ -229,12 +229,13 @@ def test_unrolled_training_feeds_the_refiner_its_own_outputs():
     assert refiner.out.weight.grad is not None and refiner.out.weight.grad.abs().sum() > 0
 
 
-def trained_refiner(steps: int = 150, memory: bool = False):
+def trained_refiner(steps: int = 150, memory: bool = False, eval_every: int = 50, select_on: str = "JF"):
     torch.manual_seed(0)
     gmm = GMM(TINY_GMM).eval()
     train = [pixel_sequence("a", 24, 0), pixel_sequence("b", 24, 1)]
     val = [pixel_sequence("v", 10, 2)]
-    config = RefinerTrainConfig(steps=steps, batch_size=4, crop=24, lr=1e-2, eval_every=50, patience=10)
+    config = RefinerTrainConfig(steps=steps, batch_size=4, crop=24, lr=1e-2, eval_every=eval_every, patience=10,
+                                select_on=select_on)
     entry = train_refiner(gmm, RefinerConfig(width=8, dilations=(1, 2), use_previous=memory), config, TrainConfig(), train,
                           lambda refiner: evaluate_gmm(gmm, val, 0, refiner), log=lambda _: None)
     return gmm, val, entry
@@ -255,14 +256,9 @@ def test_training_learns_pixel_boundaries_the_patch_grid_cannot_draw():
 
 def test_selection_on_jf_keeps_the_best_mean_of_j_and_f():
     """The refiner kept is the one of the pass with the best ``select_on`` score, which J alone may rank lower."""
-    gmm, val, _ = trained_refiner(steps=60)
-    torch.manual_seed(0)
-    config = RefinerTrainConfig(steps=60, batch_size=4, crop=24, lr=1e-2, eval_every=20, patience=10, select_on="JF")
-    train = [pixel_sequence("a", 24, 0), pixel_sequence("b", 24, 1)]
-    entry = train_refiner(gmm, RefinerConfig(width=8, dilations=(1, 2), use_previous=False), config, TrainConfig(), train,
-                          lambda refiner: evaluate_gmm(gmm, val, 0, refiner), log=lambda _: None)
-    history = entry["history"]
-    best = max(history, key=lambda h: h["val_JF"])
+    _, _, entry = trained_refiner(steps=60, eval_every=20, select_on="JF")
+    best = max(entry["history"], key=lambda h: h["val_JF"])
+    assert entry["train_config"]["select_on"] == "JF"
     assert entry["best_step"] == best["step"] and entry["metrics"]["JF"] == pytest.approx(best["val_JF"])
 
 
