@@ -24,6 +24,9 @@ with the baseline at equal training even when the machine is loaded (``--minutes
     .venv/bin/python benchmarks/gmm_quality.py ... --folds 7 --minutes 0 --variants "cue / frame median" \
         --match-steps DATA/07_eval/gmm_cv --out DATA/07_eval/gmm_cv_median
 
+``--davis-train N`` trains each fold on N of its 10 DAVIS training sequences (evenly spaced in its list,
+the same on every run; validation and test unchanged): a learning curve over the amount of real data.
+
 Without ``--folds``: the fixed split below, each model scored on its as-trained path (zero queue
 padding, unconstrained refiner: ``InferenceOptions()``), as the tables of docs/gmm.md that predate
 the protocol were.
@@ -177,6 +180,16 @@ def train_variant(name: str, overrides: dict, train: list[TrainingSequence], val
     return load_gmm({**result.checkpoint}, name), result.checkpoint, (time.monotonic() - began) / 60
 
 
+def evenly_spaced(names: tuple[str, ...], count: int | None) -> tuple[str, ...]:
+    """``count`` of ``names`` spread evenly over the list (its order kept; all of them for None): a fold's
+    DAVIS training sequences thinned for a learning curve, the same ones on every run."""
+    if count is None:
+        return names
+    if not 1 <= count <= len(names):
+        raise ValueError(f"--davis-train {count}: a fold has {len(names)} DAVIS training sequences; keep 1 to {len(names)}")
+    return tuple(names[(i * len(names)) // count] for i in range(count))
+
+
 def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | None) -> None:
     """Leave-sequences-out cross-validation over DAVIS (see the module docstring): prints one table."""
     folds = davis_folds(folds=args.folds)
@@ -197,7 +210,7 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
     record("classical (DIS + homography + Otsu)", None, classical_masks(catalog, every, radius))
     record("empty mask", None, {s: [np.zeros(d.masks.shape[1:], bool)] * len(d) for s, d in every.items()})
     for index, fold in enumerate(folds):
-        train = [data[s] for s in [*fold.train, *args.toy_train]]
+        train = [data[s] for s in [*evenly_spaced(fold.train, args.davis_train), *args.toy_train]]
         val = [data[s] for s in fold.validation + TOY_VALIDATION]
         for name in args.variants:
             label = f"{name}, fold {index} (test {', '.join(fold.test)})"
@@ -254,6 +267,9 @@ def main() -> None:
     parser.add_argument("--toy-train", nargs="+", default=list(TOY_TRAIN),
                         help="with --folds: the toy sequences every fold trains on (default: catalogs/davis.yaml's 8; "
                              "catalogs/toy_wide.yaml adds toy_wide_1..16)")
+    parser.add_argument("--davis-train", type=int, default=None, metavar="N",
+                        help="with --folds: train each fold on N of its DAVIS training sequences, evenly spaced in its "
+                             "list (a learning curve over the amount of real data; default all)")
     parser.add_argument("--folds", type=int, default=0, help="cross-validate over DAVIS in this many folds (0: fixed split)")
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="none: baselines (and --shipped) only")
     parser.add_argument("--shipped", default=None, help="also score this shipped checkpoint (.pt), with and without its refiner")
@@ -282,8 +298,8 @@ def main() -> None:
     params = catalog.params_for(None)["gmm"]
     common = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
     out_dir = Path(args.out) if args.out else None
-    if (args.refine or args.reuse or args.match_steps) and not args.folds:
-        parser.error("--refine, --reuse and --match-steps go with --folds")
+    if (args.refine or args.reuse or args.match_steps or args.davis_train) and not args.folds:
+        parser.error("--refine, --reuse, --match-steps and --davis-train go with --folds")
     if args.reuse and not out_dir:
         parser.error("--reuse needs --out (the folder of the saved fold checkpoints)")
     if out_dir:

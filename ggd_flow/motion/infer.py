@@ -4,7 +4,8 @@
 frame t depends on frames <= t only, then upsamples bilinearly to the frame size, refines the
 logits at pixel level when the checkpoint has a refiner (``refine``; with its memory input, from
 its own output of the frame before), applies the sigmoid and
-binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``).
+binarises (Otsu per frame, nothing-moves rule, disk dilation; see ``postprocess``); everything after
+the GMM is ``decode_logits``, which takes any stream of patch logits.
 ``predict_stored_sequence`` is the same over a sequence's stored artifacts (the masks stage), and
 ``evaluate_gmm`` the validation scores (J, boundary F, their mean) that training early-stops on.
 """
@@ -147,16 +148,32 @@ def predict_sequence(
     frame t's upsampled logits are refined with frame t's RGB, residual and (memory input) the
     refiner's own probability of frame t-1 moved by frame t's flow, before the sigmoid (and the
     mask limited to ``options.refiner_reach`` around the GMM's own)."""
+    return decode_logits(stream_logits(model, features, cues, options.queue_padding), frame_hw, dilation_radius,
+                         refiner, {"frames": frames, "residuals": residuals, "flows": flows}, options)
+
+
+def decode_logits(
+    patch_logits: Iterable[torch.Tensor],  # yields [H', W'] per frame, in order (a GMM's stream_logits)
+    frame_hw: tuple[int, int],
+    dilation_radius: int,
+    refiner: MaskRefiner | None = None,
+    pixel_streams: Mapping[str, Iterable[np.ndarray] | None] | None = None,  # "frames" / "residuals" / "flows", as there
+    options: InferenceOptions = InferenceOptions(),
+) -> Iterator[FramePrediction]:
+    """The part of :func:`predict_sequence` after the GMM: patch logits to probability and mask (upsampling,
+    the refiner with its ``pixel_streams``, its support, the decision), causally; any stream of patch logits
+    may feed it (a benchmark's average of several GMMs, say). ``options.queue_padding`` is the GMM's, unused here."""
     streams = {}
     if refiner is not None:
-        used = {"frames": (frames, refiner.config.use_rgb), "residuals": (residuals, refiner.config.use_residual),
-                "flows": (flows, refiner.config.use_previous)}
+        used = {name: ((pixel_streams or {}).get(name), needed) for name, needed in
+                (("frames", refiner.config.use_rgb), ("residuals", refiner.config.use_residual),
+                 ("flows", refiner.config.use_previous))}
         missing = [name for name, (stream, needed) in used.items() if needed and stream is None]
         if missing:
             raise ValueError(f"this model's pixel refiner needs the {', '.join(missing)} (RGB frames and flow stage arrays)")
         streams = {name: iter(stream) for name, (stream, needed) in used.items() if needed}
     previous = torch.zeros((1, 1, *frame_hw))  # the refiner's last probability (memory input)
-    for index, logits in enumerate(stream_logits(model, features, cues, options.queue_padding)):
+    for index, logits in enumerate(patch_logits):
         upsampled = upsample_logits(logits[None].float(), tuple(frame_hw))  # [1, H, W]
         support = None  # [H, W] bool: where the refined mask may be
         if refiner is not None and options.refiner_reach is not None:
