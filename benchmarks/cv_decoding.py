@@ -1,5 +1,5 @@
-"""Two inference-only levers under the cross-validation protocol (docs/gmm.md, "Thresholds and ensembles
-under the protocol"): other ways to decode the probability, and averaging several GMMs.
+"""Two inference-only levers under the cross-validation protocol (docs/gmm.md, "Thresholds and ensembles"):
+other ways to decode the probability, and averaging several GMMs.
 
 Each fold k's model from ``--cv-dir`` (the fold checkpoints of ``gmm_quality.py --folds 7 --refine --out
 DIR``, with their refiners) runs causally, with the masks stage's settings, over the fold's test pair, its
