@@ -22,16 +22,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gmm_quality import file_stem, load_sequence, spread  # noqa: E402
-from ggd_flow.engine.catalog import load_catalog  # noqa: E402
+from gmm_quality import add_fold_model_arguments, fold_checkpoint, fold_model_setup, load_sequence, spread  # noqa: E402
 from ggd_flow.metrics.masks import jaccard  # noqa: E402
 from ggd_flow.motion.infer import decide_mask, load_gmm, load_refiner, predict_training_sequence  # noqa: E402
-from ggd_flow.motion.masks import MasksConfig  # noqa: E402
 from ggd_flow.motion.postprocess import classical_motion_prob  # noqa: E402
 from ggd_flow.motion.protocol import MOVERS_TEST, TOY_VALIDATION, davis_folds  # noqa: E402
 
@@ -50,34 +47,22 @@ def blended_scores(model, refiner, sequence, radius: int, options, weights: list
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--catalog", nargs="+", action="extend", default=None,
-                        help="catalogs over catalog.yaml (default: catalogs/davis.yaml catalogs/masks_protocol.yaml)")
-    parser.add_argument("--data-dir", required=True)
-    parser.add_argument("--cv-dir", required=True, help="gmm_quality.py --folds --out folder with <variant>_fold<k>.pt")
-    parser.add_argument("--variant", default="gmm (default)")
+    add_fold_model_arguments(parser)
     parser.add_argument("--weights", nargs="+", type=float, default=[0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
-    parser.add_argument("--folds", type=int, default=7)
     parser.add_argument("--only", nargs="+", type=int, default=None, metavar="K",
                         help="score these folds only (e.g. those whose refiner a --refine run has finished)")
     parser.add_argument("--toy-test", nargs="+", default=list(MOVERS_TEST))
-    parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", default=None, help="parquet of every (fold, role, sequence, weight, J)")
     args = parser.parse_args()
     if any(not 0.0 <= w <= 1.0 for w in args.weights):
         parser.error(f"--weights must lie in [0, 1], got {args.weights}")
-    torch.set_num_threads(args.threads)
-    catalogs = args.catalog or ["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"]
-    catalog = load_catalog([Path("catalog.yaml"), *map(Path, catalogs)], data_dir=Path(args.data_dir))
-    masks_config = MasksConfig.from_params(catalog.params_for(None)["masks"])
+    catalog, masks_config = fold_model_setup(args)
     options, radius = masks_config.inference_options(), masks_config.dilation_radius
     rows, cache, refined = [], {}, set()
     for index, fold in enumerate(davis_folds(folds=args.folds)):
         if args.only is not None and index not in args.only:
             continue
-        path = Path(args.cv_dir) / f"{file_stem(args.variant)}_fold{index}.pt"
-        if not path.exists():
-            parser.error(f"{path} is missing: run gmm_quality.py --folds {args.folds} --out {args.cv_dir} first")
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        path, checkpoint = fold_checkpoint(args, parser, index)
         model, refiner = load_gmm(checkpoint, str(path)), load_refiner(checkpoint, str(path))
         refined.add(refiner is not None)
         if len(refined) > 1:

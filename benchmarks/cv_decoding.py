@@ -37,12 +37,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gmm_quality import file_stem, load_sequence  # noqa: E402
-from ggd_flow.engine.catalog import load_catalog  # noqa: E402
+from gmm_quality import add_fold_model_arguments, fold_checkpoint, fold_model_setup, load_sequence  # noqa: E402
 from ggd_flow.metrics.masks import boundary_f_measure, dilate, jaccard  # noqa: E402
 from ggd_flow.motion.gmm import GMM, stream_logits  # noqa: E402
 from ggd_flow.motion.infer import decode_logits, load_gmm, load_refiner  # noqa: E402
-from ggd_flow.motion.masks import MasksConfig  # noqa: E402
 from ggd_flow.motion.postprocess import moving_threshold, regions_touching  # noqa: E402
 from ggd_flow.motion.protocol import MOVERS_TEST, TOY_VALIDATION, davis_folds  # noqa: E402
 
@@ -110,30 +108,20 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--catalog", nargs="+", action="extend", default=None,
-                        help="catalogs over catalog.yaml (default: catalogs/davis.yaml catalogs/masks_protocol.yaml)")
-    parser.add_argument("--data-dir", required=True)
-    parser.add_argument("--cv-dir", required=True, help="gmm_quality.py --folds --refine --out folder with <variant>_fold<k>.pt")
-    parser.add_argument("--variant", default="gmm (default)")
-    parser.add_argument("--folds", type=int, default=7)
+    add_fold_model_arguments(parser)
     parser.add_argument("--ensemble", nargs="*", default=[], metavar="NAME=PATTERN",
                         help="GMM checkpoints to average with the fold model's, '{fold}' in the path; each is tried "
                              "alone with the base model, and all together")
-    parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     members = dict(item.split("=", 1) for item in args.ensemble)
     if any("{fold}" not in pattern for pattern in members.values()):
         parser.error("every --ensemble path needs '{fold}' where the fold number goes")
-    torch.set_num_threads(args.threads)
-    catalogs = args.catalog or ["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"]
-    catalog = load_catalog([Path("catalog.yaml"), *map(Path, catalogs)], data_dir=Path(args.data_dir))
-    masks_config = MasksConfig.from_params(catalog.params_for(None)["masks"])
+    catalog, masks_config = fold_model_setup(args)
     options, radius = masks_config.inference_options(), masks_config.dilation_radius
     combos = [[name] for name in members] + ([list(members)] if len(members) > 1 else [])
     loaded, rows = {}, []
     for k, fold in enumerate(davis_folds(folds=args.folds)):
-        path = Path(args.cv_dir) / f"{file_stem(args.variant)}_fold{k}.pt"
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        path, checkpoint = fold_checkpoint(args, parser, k)
         base, refiner = load_gmm(checkpoint, str(path)), load_refiner(checkpoint, str(path))
         extra = {}
         for name, pattern in members.items():

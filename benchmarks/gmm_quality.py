@@ -134,6 +134,37 @@ def file_stem(method: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in method)
 
 
+def add_fold_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of the benchmarks that run the fold checkpoints a ``--folds --out`` run left (see
+    :func:`fold_model_setup` and :func:`fold_checkpoint`)."""
+    parser.add_argument("--catalog", nargs="+", action="extend", default=None,
+                        help="catalogs over catalog.yaml (default: catalogs/davis.yaml catalogs/masks_protocol.yaml)")
+    parser.add_argument("--data-dir", required=True)
+    parser.add_argument("--cv-dir", required=True, help="the --out folder of gmm_quality.py --folds (with --refine for "
+                                                        "the refiners), with <variant>_fold<k>.pt")
+    parser.add_argument("--variant", default="gmm (default)")
+    parser.add_argument("--folds", type=int, default=7)
+    parser.add_argument("--threads", type=int, default=1)
+
+
+def fold_model_setup(args: argparse.Namespace) -> tuple:
+    """Threads set, and (the catalog over catalog.yaml, its ``MasksConfig``) for the arguments of
+    :func:`add_fold_model_arguments`."""
+    torch.set_num_threads(args.threads)
+    catalogs = args.catalog or ["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"]
+    catalog = load_catalog([Path("catalog.yaml"), *map(Path, catalogs)], data_dir=Path(args.data_dir))
+    return catalog, MasksConfig.from_params(catalog.params_for(None)["masks"])
+
+
+def fold_checkpoint(args: argparse.Namespace, parser: argparse.ArgumentParser, fold: int) -> tuple[Path, dict]:
+    """Fold ``fold``'s checkpoint in ``args.cv_dir``: (its path, the loaded dict); a missing one stops the
+    benchmark with the run that makes it."""
+    path = Path(args.cv_dir) / f"{file_stem(args.variant)}_fold{fold}.pt"
+    if not path.exists():
+        parser.error(f"{path} is missing: run gmm_quality.py --folds {args.folds} --out {args.cv_dir} first")
+    return path, torch.load(path, map_location="cpu", weights_only=True)
+
+
 def score(masks_by_seq: dict[str, list[np.ndarray]], gts: dict[str, TrainingSequence]) -> tuple[pd.DataFrame, dict]:
     """Per-frame table of all sequences and ``{seq: (J_mean, F_mean)}``."""
     tables, means = [], {}

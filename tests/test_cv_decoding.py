@@ -3,6 +3,7 @@ subset: hysteresis, the stage's finish of a decoded mask, the oracles, the avera
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 from cv_decoding import averaged_logits, decoding_scores, hysteresis, stage_decision  # noqa: E402
-from gmm_quality import evenly_spaced  # noqa: E402
+from gmm_quality import add_fold_model_arguments, evenly_spaced, fold_checkpoint  # noqa: E402
 from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits  # noqa: E402
 from ggd_flow.motion.infer import decode_logits, predict_sequence  # noqa: E402
 
@@ -81,3 +82,17 @@ def test_evenly_spaced_training_subset():
     for count in (0, 11):
         with pytest.raises(ValueError, match="keep 1 to 10"):
             evenly_spaced(names, count)
+
+
+def test_a_missing_fold_checkpoint_names_the_run_that_makes_it(tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    add_fold_model_arguments(parser)
+    args = parser.parse_args(["--data-dir", str(tmp_path), "--cv-dir", str(tmp_path / "cv")])
+    with pytest.raises(SystemExit):
+        fold_checkpoint(args, parser, 3)
+    message = capsys.readouterr().err
+    assert "gmm__default__fold3.pt is missing" in message and "gmm_quality.py --folds 7 --out" in message
+    (tmp_path / "cv").mkdir()
+    torch.save({"step": 5}, tmp_path / "cv" / "gmm__default__fold3.pt")
+    path, checkpoint = fold_checkpoint(args, parser, 3)
+    assert path.name == "gmm__default__fold3.pt" and checkpoint == {"step": 5}
