@@ -25,17 +25,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import torch
 from scipy.stats import mannwhitneyu
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from gmm_quality import file_stem, load_sequence  # noqa: E402
-from ggd_flow.engine.catalog import load_catalog  # noqa: E402
+from gmm_quality import add_fold_model_arguments, fold_checkpoint, fold_model_setup, load_sequence  # noqa: E402
 from ggd_flow.motion.flow import FlowConfig, FlowEstimator, ego_motion_residual, to_gray  # noqa: E402
 from ggd_flow.motion.infer import load_gmm, load_refiner, predict_training_sequence  # noqa: E402
-from ggd_flow.motion.masks import MasksConfig  # noqa: E402
 from ggd_flow.motion.protocol import davis_folds  # noqa: E402
 
 
@@ -64,24 +61,15 @@ def baseline_residual_magnitude(frames: np.ndarray, baseline: int, config: FlowC
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--catalog", nargs="+", action="extend", default=None,
-                        help="catalogs over catalog.yaml (default: catalogs/davis.yaml catalogs/masks_protocol.yaml)")
-    parser.add_argument("--data-dir", required=True)
+    add_fold_model_arguments(parser, cv_dir_required=False)
     parser.add_argument("--seqs", nargs="+", default=None, help="sequences (default: the 14 DAVIS sequences of the folds)")
     parser.add_argument("--baselines", nargs="+", type=int, default=[1, 3, 6])
-    parser.add_argument("--cv-dir", default=None, help="gmm_quality.py --folds --refine --out folder with <variant>_fold<k>.pt")
-    parser.add_argument("--variant", default="gmm (default)")
-    parser.add_argument("--folds", type=int, default=7)
     parser.add_argument("--pixel-step", type=int, default=4)
-    parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     if any(k < 1 for k in args.baselines) or args.pixel_step < 1:
         parser.error("--baselines and --pixel-step must be >= 1")
-    torch.set_num_threads(args.threads)
-    catalogs = args.catalog or ["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"]
-    catalog = load_catalog([Path("catalog.yaml"), *map(Path, catalogs)], data_dir=Path(args.data_dir))
+    catalog, masks_config = fold_model_setup(args)
     flow_config = FlowConfig.from_params(dict(catalog.params_for(None)["flow"]))
-    masks_config = MasksConfig.from_params(catalog.params_for(None)["masks"])
     folds = davis_folds(folds=args.folds)
     fold_of = {name: index for index, fold in enumerate(folds) for name in fold.test}
     step = (slice(None), slice(None, None, args.pixel_step), slice(None, None, args.pixel_step))
@@ -95,8 +83,7 @@ def main() -> None:
             magnitude = np.stack(baseline_residual_magnitude(np.asarray(sequence.frames[:]), k, flow_config))
             row[f"cue AUC, k={k}"] = roc_auc(labels, magnitude[step].ravel())
         if args.cv_dir and seq in fold_of:
-            path = Path(args.cv_dir) / f"{file_stem(args.variant)}_fold{fold_of[seq]}.pt"
-            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+            path, checkpoint = fold_checkpoint(args, parser, fold_of[seq])
             model, refiner = load_gmm(checkpoint, str(path)), load_refiner(checkpoint, str(path))
             for label, used in (("GMM", None), ("GMM + refiner", refiner)):
                 predictions = list(predict_training_sequence(model, sequence, masks_config.dilation_radius, used,

@@ -134,13 +134,13 @@ def file_stem(method: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in method)
 
 
-def add_fold_model_arguments(parser: argparse.ArgumentParser) -> None:
+def add_fold_model_arguments(parser: argparse.ArgumentParser, cv_dir_required: bool = True) -> None:
     """The arguments of the benchmarks that run the fold checkpoints a ``--folds --out`` run left (see
-    :func:`fold_model_setup` and :func:`fold_checkpoint`)."""
+    :func:`fold_model_setup` and :func:`fold_checkpoint`); ``--cv-dir`` optional unless ``cv_dir_required``."""
     parser.add_argument("--catalog", nargs="+", action="extend", default=None,
                         help="catalogs over catalog.yaml (default: catalogs/davis.yaml catalogs/masks_protocol.yaml)")
     parser.add_argument("--data-dir", required=True)
-    parser.add_argument("--cv-dir", required=True, help="the --out folder of gmm_quality.py --folds (with --refine for "
+    parser.add_argument("--cv-dir", required=cv_dir_required, help="the --out folder of gmm_quality.py --folds (with --refine for "
                                                         "the refiners), with <variant>_fold<k>.pt")
     parser.add_argument("--variant", default="gmm (default)")
     parser.add_argument("--folds", type=int, default=7)
