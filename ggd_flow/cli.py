@@ -86,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     toy.add_argument("--frames", type=int, default=120)
     toy.add_argument("--size", default="240x320", metavar="HxW")
     toy.add_argument("--movers", type=int, default=2)
+    toy.add_argument("--articulated", action="store_true", help="people with swinging legs and arms (non-rigid movers)")
 
     composite = commands.add_parser("composite", help="paste moving DAVIS objects onto a static TUM-layout sequence (frames + masks)")
     _common(composite, suppress=True)
@@ -368,7 +369,8 @@ def cmd_toy(args) -> int:
     from ggd_flow.io.toy_writer import write_toy_sequence
     from ggd_flow.toy import ToyConfig
 
-    config = ToyConfig.from_options({"seed": args.seed, "frames": args.frames, "size": args.size, "movers": args.movers}, where="ggd-flow toy")
+    config = ToyConfig.from_options({"seed": args.seed, "frames": args.frames, "size": args.size, "movers": args.movers,
+                                    "articulated": args.articulated}, where="ggd-flow toy")
     out = write_toy_sequence(Path(args.out_dir), config)
     print(f"wrote {config.frames} frames to {out}")
     return 0

@@ -324,7 +324,8 @@ def test_gmm_block_names_unknown_and_bad_keys():
         TrainConfig(steps=0)
 
 
-@pytest.mark.parametrize("extra", [[], ["davis.yaml"], ["ci.yaml"], ["davis.yaml", "more_toy.yaml"], ["davis.yaml", "toy_wide.yaml"]])
+@pytest.mark.parametrize("extra", [[], ["davis.yaml"], ["ci.yaml"], ["davis.yaml", "more_toy.yaml"], ["davis.yaml", "toy_wide.yaml"],
+                                   ["davis.yaml", "toy_articulated.yaml"]])
 def test_every_catalog_gmm_block_parses(extra):
     from ggd_flow.engine.catalog import load_catalog
 

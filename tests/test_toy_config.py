@@ -12,6 +12,7 @@ def test_defaults_are_the_documented_ones():
     config = ToyConfig()
     assert (config.seed, config.frames, config.size, config.movers, config.fps) == (0, 120, (240, 320), 2, 30.0)
     assert config.duration == pytest.approx(4.0)
+    assert config.articulated is False
 
 
 @pytest.mark.parametrize("size", [[96, 128], "96x128", " 96 X 128 ", (96, 128)])
@@ -36,6 +37,7 @@ def test_unknown_option_is_named_with_its_origin():
     ("frames", 0), ("frames", "120"), ("frames", True), ("seed", -1), ("seed", 1.5),
     ("movers", 99), ("movers", -1), ("speed", -0.1), ("speed", float("nan")), ("fps", 0),
     ("hfov_deg", 170), ("mover_speed", 0), ("pause", [0.7, 0.3]), ("pause", [0.1]), ("shake", -1),
+    ("articulated", "yes"), ("articulated", 1),
 ])
 def test_bad_values_raise_catalog_error_naming_the_key(key, value):
     with pytest.raises(CatalogError, match=rf"toy sequence options: toy option '{key}' = .* is invalid: expected"):

@@ -23,10 +23,10 @@ def _pose_looking_at(rng: np.random.Generator, eye: np.ndarray, target: np.ndarr
     return pose
 
 
-@pytest.mark.parametrize("inside", [False, True])
-def test_slab_test_matches_per_face_reference(inside):
+@pytest.mark.parametrize("inside, pitch", [(False, 0.0), (True, 0.0), (False, 0.3)])
+def test_slab_test_matches_per_face_reference(inside, pitch):
     rng = np.random.default_rng(7)
-    box = Box(centre=np.array([0.3, 2.0, 0.8]), half_size=np.array([0.6, 0.4, 0.8]), yaw=0.7, inside=inside)
+    box = Box(centre=np.array([0.3, 2.0, 0.8]), half_size=np.array([0.6, 0.4, 0.8]), yaw=0.7, inside=inside, pitch=pitch)
     eye = box.centre + (np.array([0.1, -0.2, 0.1]) if inside else np.array([0.9, -3.0, 1.9]))
     pose = _pose_looking_at(rng, eye, box.centre + rng.normal(scale=0.3, size=3))
     dirs = np.concatenate([rng.normal(scale=0.4, size=(400, 2)), np.ones((400, 1))], axis=1).astype(np.float32)
@@ -38,6 +38,14 @@ def test_slab_test_matches_per_face_reference(inside):
     assert len(np.unique(face[hit])) >= 3
     np.testing.assert_allclose(depth[hit], ref_depth[hit], rtol=1e-4)
     assert np.all(np.isinf(depth[~hit]))
+
+
+def test_pitch_tilts_the_box_about_its_own_y_axis_after_the_yaw():
+    box = Box(centre=np.zeros(3), half_size=np.ones(3), yaw=0.3, pitch=0.4)
+    np.testing.assert_allclose(box.rotation @ box.rotation.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(box.rotation[:, 1], Box(centre=np.zeros(3), half_size=np.ones(3), yaw=0.3).rotation[:, 1])
+    # the box's z axis leans along its heading (cos yaw, sin yaw) by the pitch
+    np.testing.assert_allclose(box.rotation[:, 2], [np.sin(0.4) * np.cos(0.3), np.sin(0.4) * np.sin(0.3), np.cos(0.4)])
 
 
 def test_visible_surfaces_with_culling_matches_brute_force_reference():

@@ -44,6 +44,9 @@ class ToyConfig:
     """Start and end of mover 0's standstill, as fractions of the sequence duration."""
     shake: float = 1.0
     """Scale of the handheld jitter (a few millimetres and a few tenths of a degree at 1.0); 0 is a smooth path."""
+    articulated: bool = False
+    """People walk with swinging legs and arms (head, torso, two legs, two arms: a non-rigid mover whose parts move
+    relative to each other); False draws every mover as one rigid box. Carts and robots stay rigid either way."""
 
     def __post_init__(self) -> None:
         _check(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
@@ -65,6 +68,7 @@ class ToyConfig:
                and 0.0 <= self.pause[0] < self.pause[1] <= 1.0,
                "pause", self.pause, "[start, end] fractions of the sequence with 0 <= start < end <= 1")
         _check(_is_number(self.shake) and 0.0 <= self.shake <= 10.0, "shake", self.shake, "a number between 0 and 10")
+        _check(isinstance(self.articulated, bool), "articulated", self.articulated, "true or false")
 
     @classmethod
     def from_options(cls, options: dict[str, Any], where: str = "toy sequence options") -> ToyConfig:

@@ -13,7 +13,7 @@ from ggd_flow.geometry import intrinsics_matrix
 from ggd_flow.toy.config import ToyConfig
 from ggd_flow.toy.raycast import Box
 from ggd_flow.toy.render import pixel_rays, shade_surfaces, visible_surfaces
-from ggd_flow.toy.scene import build_scene, camera_trajectory, mover_tracks
+from ggd_flow.toy.scene import build_scene, camera_trajectory, mover_tracks, person_parts
 
 GENERATOR_VERSION = "1"
 """Bump whenever the frames produced for the same config change (folders on disk are then regenerated)."""
@@ -65,16 +65,23 @@ def generate(config: ToyConfig, workers: int = 1) -> Iterator[ToyFrame]:
     camera = intrinsics(config)
     rays = pixel_rays(camera, config.size)
     static_count = len(scene.static_boxes)
-    looks = list(scene.static_looks) + list(scene.mover_looks)
 
     def render_frame(index: int) -> ToyFrame:
         movers = [Box(centre=tracks.centre[index, k], half_size=scene.mover_half_sizes[k], yaw=float(tracks.yaw[index, k]))
                   for k in range(config.movers)]
-        boxes = list(scene.static_boxes) + movers
+        drawn, owner = [], []  # the mover boxes ray-cast, and the mover each belongs to
+        for k, body in enumerate(movers):
+            parts = (person_parts(body, float(tracks.walked[index, k]))
+                     if config.articulated and scene.mover_kinds[k] == "person" else [body])
+            drawn += parts
+            owner += [k] * len(parts)
+        boxes = list(scene.static_boxes) + drawn
+        looks = list(scene.static_looks) + [scene.mover_looks[k] for k in owner]
         depth, box_index, face = visible_surfaces(boxes, poses[index], camera, rays)
         rgb = shade_surfaces(boxes, looks, scene.textures, scene.lighting, poses[index], camera, rays,
                              depth, box_index, face)
-        object_ids = np.where(box_index >= static_count, box_index - static_count, -1).astype(np.int16)
+        owner_of_box = np.array([-1] * static_count + owner, np.int16)
+        object_ids = np.where(box_index >= 0, owner_of_box[box_index], -1).astype(np.int16)
         mover_poses = np.tile(np.eye(4), (config.movers, 1, 1))
         for k, box in enumerate(movers):
             mover_poses[k, :3, :3] = box.rotation

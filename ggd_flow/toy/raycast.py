@@ -1,8 +1,9 @@
 """Analytic ray casting of boxes: everything in the toy scene (room, furniture, movers) is a box.
 
-A box is an oriented cuboid (rotated about the world's vertical axis only). The room is a box
-seen from inside: its visible surface is where rays leave it. Rays come from one camera centre
-with camera-frame directions whose z component is 1, so the ray parameter of a hit *is* its depth.
+A box is an oriented cuboid (a yaw about the world's vertical axis, after an optional pitch about
+its own y axis for a swinging limb). The room is a box seen from inside: its visible surface is
+where rays leave it. Rays come from one camera centre with camera-frame directions whose z
+component is 1, so the ray parameter of a hit *is* its depth.
 
 ``intersect_box`` is the vectorised slab test used for rendering; ``intersect_box_reference`` is a
 plain per-ray, per-face test that the tests compare it against.
@@ -27,15 +28,21 @@ class Box:
     half_size: np.ndarray
     """``[3]`` half extents along the box's own x, y, z axes, metres."""
     yaw: float = 0.0
-    """Rotation about the world z axis, radians (box x axis = world (cos yaw, sin yaw, 0))."""
+    """Rotation about the world z axis, radians (box x axis = world (cos yaw, sin yaw, 0) when ``pitch`` is 0)."""
     inside: bool = False
     """True for the room: the camera is inside and sees the faces where rays leave the box."""
+    pitch: float = 0.0
+    """Rotation about the box's own y axis, radians, applied before the yaw: a limb swinging along the heading."""
 
     @property
     def rotation(self) -> np.ndarray:
-        """Box-to-world rotation ``[3, 3]``."""
+        """Box-to-world rotation ``[3, 3]``: ``R_z(yaw) R_y(pitch)``."""
         c, s = np.cos(self.yaw), np.sin(self.yaw)
-        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        yawed = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        if self.pitch == 0.0:  # upright boxes keep exactly the old matrix (and so the old frames' bytes)
+            return yawed
+        cp, sp = np.cos(self.pitch), np.sin(self.pitch)
+        return yawed @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
 
     def corners(self) -> np.ndarray:
         """The 8 corners ``[8, 3]`` in world coordinates."""

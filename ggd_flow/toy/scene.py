@@ -10,7 +10,8 @@ World frame: z up, the camera looks roughly along +y into the room.
   collide. Mover 0 walks a short loop in view and stands still for the ``pause`` stretch (the
   transiently static case); the others cross the whole room, leaving the view at both ends. The
   first crosser is phased to pass the middle of the view at mid-sequence, so a sequence long
-  enough to cross (about 3 s) sees it enter and leave.
+  enough to cross (about 3 s) sees it enter and leave. With ``articulated``, people are six boxes
+  (head, torso, swinging legs and arms) instead of one: a non-rigid mover.
 * The camera sways slowly (sums of sinusoids in eye position and look-at target, advanced at
   ``speed`` times real time) with a small hand tremor on top.
 
@@ -20,7 +21,7 @@ does not move the furniture, and mover k looks the same whatever the number of m
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -41,6 +42,12 @@ CROSSER_X = (-3.8, 3.8)
 """x range of a crosser's loop: out of the view of any camera pose at both ends."""
 TURN_RADIUS_M = 0.1
 """Radius of the U-turns at the ends of a loop (the return leg is 2 radii further back)."""
+GAIT_STRIDE_M = 1.4
+"""Distance an articulated person walks per gait cycle (two steps), metres."""
+LEG_SWING_RAD = 0.4
+"""Peak swing of a leg about the hip, radians (about 23 degrees each way)."""
+ARM_SWING_RAD = 0.3
+"""Peak swing of an arm about the shoulder, radians."""
 EYE_CENTRE = np.array([0.0, -0.7, 1.45])
 """Mean camera position, metres."""
 TARGET_CENTRE = np.array([0.0, 3.0, 1.0])
@@ -99,6 +106,8 @@ class Scene:
     """Texturing of each static box."""
     mover_half_sizes: np.ndarray
     """``[K, 3]`` half extents of each mover's box (x along its heading), metres."""
+    mover_kinds: tuple[str, ...]
+    """What each mover is: ``"person"``, ``"cart"`` or ``"robot"`` (people get limbs when articulated)."""
     mover_looks: tuple[Look, ...]
     """Texturing of each mover."""
     lighting: Lighting
@@ -114,6 +123,8 @@ class MoverTracks:
     """``[N, K]`` heading about world z, radians."""
     speed: np.ndarray
     """``[N, K]`` walking speed at the frame's time, m/s (exactly 0 while standing still)."""
+    walked: np.ndarray
+    """``[N, K]`` distance along the loop, metres (constant while standing still): the phase of a person's gait."""
 
 
 def rng(seed: int, part: int) -> np.random.Generator:
@@ -136,10 +147,13 @@ def build_scene(config: ToyConfig) -> Scene:
         boxes.append(box)
         looks.append(_single_texture_look(layout_rng, len(textures) - 1))
     half_sizes = []
+    kinds = []
     mover_looks = []
     for mover in range(config.movers):
         mover_rng = rng(config.seed, 100 + mover)
-        half_sizes.append(_mover_half_size(mover_rng, person=mover == 0))
+        kind, half_size = _mover_shape(mover_rng, person=mover == 0)
+        kinds.append(kind)
+        half_sizes.append(half_size)
         textures.append(material_texture(mover_rng, "photo"))
         mover_looks.append(_single_texture_look(mover_rng, len(textures) - 1))
     light_rng = rng(config.seed, 3)
@@ -149,7 +163,7 @@ def build_scene(config: ToyConfig) -> Scene:
         lamp_pos=np.array([light_rng.uniform(-1.5, 1.5), light_rng.uniform(1.0, 3.0), ROOM_MAX[2] - 0.3]),
         lamp=0.7, lamp_range_m=3.0)
     return Scene(textures=tuple(textures), static_boxes=tuple(boxes), static_looks=tuple(looks),
-                 mover_half_sizes=np.array(half_sizes, np.float64).reshape(config.movers, 3),
+                 mover_half_sizes=np.array(half_sizes, np.float64).reshape(config.movers, 3), mover_kinds=tuple(kinds),
                  mover_looks=tuple(mover_looks), lighting=lighting)
 
 
@@ -184,14 +198,40 @@ def _furniture(layout_rng: np.random.Generator) -> list[Box]:
     return boxes
 
 
-def _mover_half_size(mover_rng: np.random.Generator, person: bool) -> np.ndarray:
-    """A person (tall and thin), a cart (long and low) or a robot (squat), x along the heading."""
+def _mover_shape(mover_rng: np.random.Generator, person: bool) -> tuple[str, np.ndarray]:
+    """Kind and half extents: a person (tall and thin), a cart (long and low) or a robot (squat), x along the heading."""
     kind = "person" if person else str(mover_rng.choice(["person", "person", "cart", "robot"]))
     if kind == "person":
-        return np.array([mover_rng.uniform(0.12, 0.15), mover_rng.uniform(0.2, 0.25), mover_rng.uniform(0.8, 0.9)])
+        return kind, np.array([mover_rng.uniform(0.12, 0.15), mover_rng.uniform(0.2, 0.25), mover_rng.uniform(0.8, 0.9)])
     if kind == "cart":
-        return np.array([mover_rng.uniform(0.25, 0.32), mover_rng.uniform(0.18, 0.24), mover_rng.uniform(0.4, 0.5)])
-    return np.array([mover_rng.uniform(0.18, 0.22), mover_rng.uniform(0.18, 0.22), mover_rng.uniform(0.35, 0.6)])
+        return kind, np.array([mover_rng.uniform(0.25, 0.32), mover_rng.uniform(0.18, 0.24), mover_rng.uniform(0.4, 0.5)])
+    return kind, np.array([mover_rng.uniform(0.18, 0.22), mover_rng.uniform(0.18, 0.22), mover_rng.uniform(0.35, 0.6)])
+
+
+def person_parts(body: Box, walked_m: float) -> list[Box]:
+    """Head, torso, legs and arms ``[6]`` of a walking person whose rigid box is ``body``, at gait phase ``walked_m``.
+
+    The parts fill the body box's height and width: legs from the floor to the hips (the box centre), torso and
+    head above, arms hanging from the shoulders beside the torso. Legs and arms swing about the person's lateral
+    axis, each leg against the other and each arm against its leg, one cycle per ``GAIT_STRIDE_M`` walked, so a
+    person standing still holds its pose.
+    """
+    hx, hy, hz = body.half_size
+    phase = np.sin(2.0 * np.pi * walked_m / GAIT_STRIDE_M)
+    torso_hy = 0.62 * hy
+    # (pivot in the body frame [3], half size [3], distance the part hangs below its pivot, swing angle)
+    layout = [((0.0, 0.0, 0.32 * hz), (hx, torso_hy, 0.32 * hz), 0.0, 0.0),
+              ((0.0, 0.0, 0.82 * hz), (0.8 * hx, 0.4 * hy, 0.18 * hz), 0.0, 0.0)]
+    for side in (-1.0, 1.0):
+        layout.append(((0.0, side * 0.35 * hy, 0.0), (0.7 * hx, 0.28 * hy, 0.5 * hz), 0.5 * hz, side * LEG_SWING_RAD * phase))
+        layout.append(((0.0, side * (torso_hy + 0.18 * hy), 0.6 * hz), (0.5 * hx, 0.18 * hy, 0.3 * hz), 0.3 * hz,
+                       -side * ARM_SWING_RAD * phase))
+    parts = []
+    for pivot, half_size, hang_m, swing in layout:
+        part = Box(centre=body.centre, half_size=np.array(half_size), yaw=body.yaw, pitch=float(swing))
+        parts.append(replace(part, centre=body.centre + body.rotation @ np.array(pivot)
+                             - part.rotation @ np.array([0.0, 0.0, hang_m])))
+    return parts
 
 
 def mover_tracks(config: ToyConfig, scene: Scene) -> MoverTracks:
@@ -202,6 +242,7 @@ def mover_tracks(config: ToyConfig, scene: Scene) -> MoverTracks:
     centre = np.zeros((frames, movers, 3))
     yaw = np.zeros((frames, movers))
     speed = np.zeros((frames, movers))
+    walked_m = np.zeros((frames, movers))
     for mover in range(movers):
         if mover == 0:
             mover_rng = rng(config.seed, 200)
@@ -228,7 +269,8 @@ def mover_tracks(config: ToyConfig, scene: Scene) -> MoverTracks:
         centre[:, mover] = np.stack([x, y, np.full_like(x, scene.mover_half_sizes[mover, 2])], axis=1)
         yaw[:, mover] = heading
         speed[:, mover] = walking[::substeps]
-    return MoverTracks(centre=centre, yaw=yaw, speed=speed)
+        walked_m[:, mover] = walked
+    return MoverTracks(centre=centre, yaw=yaw, speed=speed, walked=walked_m)
 
 
 def _pause_profile(times: np.ndarray, duration: float, pause: tuple[float, float]) -> np.ndarray:
