@@ -39,12 +39,12 @@ def test_parts_stand_upright_inside_the_body_box_at_mid_stride():
 
 def test_legs_swing_against_each_other_and_arms_against_their_legs():
     parts = person_parts(BODY, walked_m=GAIT_STRIDE_M / 4)  # peak of the swing
-    torso, head, left_leg, left_arm, right_leg, right_arm = parts
+    torso, head, right_leg, right_arm, left_leg, left_arm = parts  # the body's +y is its left
     assert torso.pitch == head.pitch == 0.0
-    assert (left_leg.pitch, right_leg.pitch) == pytest.approx((-LEG_SWING_RAD, LEG_SWING_RAD))
-    assert (left_arm.pitch, right_arm.pitch) == pytest.approx((ARM_SWING_RAD, -ARM_SWING_RAD))
+    assert (right_leg.pitch, left_leg.pitch) == pytest.approx((-LEG_SWING_RAD, LEG_SWING_RAD))
+    assert (right_arm.pitch, left_arm.pitch) == pytest.approx((ARM_SWING_RAD, -ARM_SWING_RAD))
     # A leg stays on its hip (the body centre, off to its side) and its foot above the floor.
-    for leg, side in ((left_leg, -1.0), (right_leg, 1.0)):
+    for leg, side in ((right_leg, -1.0), (left_leg, 1.0)):
         hip = leg.centre + leg.rotation @ np.array([0.0, 0.0, leg.half_size[2]])
         hip_local = (hip - BODY.centre) @ BODY.rotation
         np.testing.assert_allclose(hip_local, [0.0, side * 0.35 * BODY.half_size[1], 0.0], atol=1e-12)

@@ -209,7 +209,8 @@ def _mover_shape(mover_rng: np.random.Generator, person: bool) -> tuple[str, np.
 
 
 def person_parts(body: Box, walked_m: float) -> list[Box]:
-    """Head, torso, legs and arms ``[6]`` of a walking person whose rigid box is ``body``, at gait phase ``walked_m``.
+    """The six boxes (torso, head, right leg, right arm, left leg, left arm) of a person whose rigid box is ``body``,
+    after walking ``walked_m`` metres (the gait's phase).
 
     The parts fill the body box's height and width: legs from the floor to the hips (the box centre), torso and
     head above, arms hanging from the shoulders beside the torso. Legs and arms swing about the person's lateral
