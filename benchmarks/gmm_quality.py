@@ -27,6 +27,11 @@ with the baseline at equal training even when the machine is loaded (``--minutes
 ``--davis-train N`` trains each fold on N of its 10 DAVIS training sequences (evenly spaced in its list,
 the same on every run; validation and test unchanged): a learning curve over the amount of real data.
 
+``--only-folds K ...`` trains and scores only those folds: two processes of one thread each (or two
+machines) with one ``--out`` each share the folds; copy their checkpoints into one folder and rerun
+there with ``--reuse`` for the table over all folds (training is deterministic, so the split does not
+change a fold's model beyond float round-off).
+
 Without ``--folds``: the fixed split below, each model scored on its as-trained path (zero queue
 padding, unconstrained refiner: ``InferenceOptions()``), as the tables of docs/gmm.md that predate
 the protocol were.
@@ -221,6 +226,15 @@ def evenly_spaced(names: tuple[str, ...], count: int | None) -> tuple[str, ...]:
     return tuple(names[(i * len(names)) // count] for i in range(count))
 
 
+def chosen_folds(count: int, only: list[int] | None) -> list[int]:
+    """The fold indices a ``--folds count --only-folds only`` run trains and scores (all for None)."""
+    if only is None:
+        return list(range(count))
+    if not only or not all(0 <= k < count for k in only):
+        raise ValueError(f"--only-folds {only}: with --folds {count} the fold indices run from 0 to {count - 1}")
+    return sorted(set(only))
+
+
 def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | None) -> None:
     """Leave-sequences-out cross-validation over DAVIS (see the module docstring): prints one table."""
     folds = davis_folds(folds=args.folds)
@@ -241,6 +255,8 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
     record("classical (DIS + homography + Otsu)", None, classical_masks(catalog, every, radius))
     record("empty mask", None, {s: [np.zeros(d.masks.shape[1:], bool)] * len(d) for s, d in every.items()})
     for index, fold in enumerate(folds):
+        if index not in chosen_folds(args.folds, args.only_folds):
+            continue
         train = [data[s] for s in [*evenly_spaced(fold.train, args.davis_train), *args.toy_train]]
         val = [data[s] for s in fold.validation + TOY_VALIDATION]
         for name in args.variants:
@@ -302,6 +318,10 @@ def main() -> None:
                         help="with --folds: train each fold on N of its DAVIS training sequences, evenly spaced in its "
                              "list (a learning curve over the amount of real data; default all)")
     parser.add_argument("--folds", type=int, default=0, help="cross-validate over DAVIS in this many folds (0: fixed split)")
+    parser.add_argument("--only-folds", nargs="+", type=int, default=None, metavar="K",
+                        help="with --folds: train and score only these fold indices (0-based), e.g. to share the folds "
+                             "between processes or machines with one --out each; then copy the checkpoints into one "
+                             "folder and score all folds there with --reuse")
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="none: baselines (and --shipped) only")
     parser.add_argument("--shipped", default=None, help="also score this shipped checkpoint (.pt), with and without its refiner")
     parser.add_argument("--refiner-variants", nargs="*", default=[], choices=list(REFINER_VARIANTS),
@@ -329,8 +349,12 @@ def main() -> None:
     params = catalog.params_for(None)["gmm"]
     common = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
     out_dir = Path(args.out) if args.out else None
-    if (args.refine or args.reuse or args.match_steps or args.davis_train) and not args.folds:
-        parser.error("--refine, --reuse, --match-steps and --davis-train go with --folds")
+    if (args.refine or args.reuse or args.match_steps or args.davis_train or args.only_folds) and not args.folds:
+        parser.error("--refine, --reuse, --match-steps, --davis-train and --only-folds go with --folds")
+    try:
+        chosen_folds(args.folds, args.only_folds)
+    except ValueError as error:
+        parser.error(str(error))
     if args.reuse and not out_dir:
         parser.error("--reuse needs --out (the folder of the saved fold checkpoints)")
     if out_dir:

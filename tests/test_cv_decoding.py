@@ -1,5 +1,5 @@
 """benchmarks/cv_decoding.py (thresholds and ensembles under the protocol) and gmm_quality.py's learning-curve
-subset: hysteresis, the stage's finish of a decoded mask, the oracles, the averaged GMM stream."""
+subset and fold choice: hysteresis, the stage's finish of a decoded mask, the oracles, the averaged GMM stream."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 from cv_decoding import averaged_logits, decoding_scores, hysteresis, stage_decision  # noqa: E402
-from gmm_quality import add_fold_model_arguments, evenly_spaced, fold_checkpoint  # noqa: E402
+from gmm_quality import add_fold_model_arguments, chosen_folds, evenly_spaced, fold_checkpoint  # noqa: E402
 from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits  # noqa: E402
 from ggd_flow.motion.infer import decode_logits, predict_sequence  # noqa: E402
 
@@ -82,6 +82,14 @@ def test_evenly_spaced_training_subset():
     for count in (0, 11):
         with pytest.raises(ValueError, match="keep 1 to 10"):
             evenly_spaced(names, count)
+
+
+def test_only_folds_picks_fold_indices_and_refuses_unknown_ones():
+    assert chosen_folds(7, None) == list(range(7))
+    assert chosen_folds(7, [4, 0, 4]) == [0, 4]
+    for wrong in ([7], [-1], []):
+        with pytest.raises(ValueError, match="run from 0 to 6"):
+            chosen_folds(7, wrong)
 
 
 def test_a_missing_fold_checkpoint_names_the_run_that_makes_it(tmp_path, capsys):
