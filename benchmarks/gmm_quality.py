@@ -30,7 +30,8 @@ the same on every run; validation and test unchanged): a learning curve over the
 ``--only-folds K ...`` trains and scores only those folds: two processes of one thread each (or two
 machines) with one ``--out`` each share the folds; copy their checkpoints into one folder and rerun
 there with ``--reuse`` for the table over all folds (training is deterministic, so the split does not
-change a fold's model beyond float round-off).
+change a fold's model beyond float round-off). A run over some folds writes its per-sequence table as
+``cv_per_sequence_folds-0-2-4-6.parquet`` (its folds), so it never replaces a whole run's ``cv_per_sequence.parquet``.
 
 Without ``--folds``: the fixed split below, each model scored on its as-trained path (zero queue
 padding, unconstrained refiner: ``InferenceOptions()``), as the tables of docs/gmm.md that predate
@@ -235,6 +236,15 @@ def chosen_folds(count: int, only: list[int] | None) -> list[int]:
     return sorted(set(only))
 
 
+def per_sequence_file(count: int, only: list[int] | None) -> str:
+    """The per-sequence table's file name in ``--out``: a run over some folds names them, so that it never
+    replaces the table of a run over all of them in the same folder."""
+    chosen = chosen_folds(count, only)
+    if len(chosen) == count:
+        return "cv_per_sequence.parquet"
+    return f"cv_per_sequence_folds-{'-'.join(map(str, chosen))}.parquet"
+
+
 def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | None) -> None:
     """Leave-sequences-out cross-validation over DAVIS (see the module docstring): prints one table."""
     folds = davis_folds(folds=args.folds)
@@ -289,7 +299,7 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
                 refiner = load_refiner(checkpoint, label)
                 record(f"{name} + refiner", index, gmm_masks(model, scored, radius, refiner, options))
             if out_dir:
-                pd.DataFrame(per_sequence).to_parquet(out_dir / "cv_per_sequence.parquet", index=False)
+                pd.DataFrame(per_sequence).to_parquet(out_dir / per_sequence_file(args.folds, args.only_folds), index=False)
     table = pd.DataFrame(per_sequence)
     rows = []
     for method, part in table.groupby("method", sort=False):

@@ -14,7 +14,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 from cv_decoding import averaged_logits, decoding_scores, hysteresis, stage_decision  # noqa: E402
-from gmm_quality import add_fold_model_arguments, chosen_folds, evenly_spaced, fold_checkpoint  # noqa: E402
+from gmm_quality import add_fold_model_arguments, chosen_folds, evenly_spaced, fold_checkpoint, per_sequence_file  # noqa: E402
 from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits  # noqa: E402
 from ggd_flow.motion.infer import decode_logits, predict_sequence  # noqa: E402
 
@@ -90,6 +90,9 @@ def test_only_folds_picks_fold_indices_and_refuses_unknown_ones():
     for wrong in ([7], [-1], []):
         with pytest.raises(ValueError, match="run from 0 to 6"):
             chosen_folds(7, wrong)
+    # a run over some folds never overwrites the table of a run over all of them in the same --out
+    assert per_sequence_file(7, None) == per_sequence_file(7, list(range(7))) == "cv_per_sequence.parquet"
+    assert per_sequence_file(7, [6, 2]) == "cv_per_sequence_folds-2-6.parquet"
 
 
 def test_a_missing_fold_checkpoint_names_the_run_that_makes_it(tmp_path, capsys):
