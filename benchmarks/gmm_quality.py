@@ -264,8 +264,9 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
     every = {s: data[s] for s in davis + args.toy_test}
     record("classical (DIS + homography + Otsu)", None, classical_masks(catalog, every, radius))
     record("empty mask", None, {s: [np.zeros(d.masks.shape[1:], bool)] * len(d) for s, d in every.items()})
+    chosen, table_file = chosen_folds(args.folds, args.only_folds), per_sequence_file(args.folds, args.only_folds)
     for index, fold in enumerate(folds):
-        if index not in chosen_folds(args.folds, args.only_folds):
+        if index not in chosen:
             continue
         train = [data[s] for s in [*evenly_spaced(fold.train, args.davis_train), *args.toy_train]]
         val = [data[s] for s in fold.validation + TOY_VALIDATION]
@@ -299,7 +300,7 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
                 refiner = load_refiner(checkpoint, label)
                 record(f"{name} + refiner", index, gmm_masks(model, scored, radius, refiner, options))
             if out_dir:
-                pd.DataFrame(per_sequence).to_parquet(out_dir / per_sequence_file(args.folds, args.only_folds), index=False)
+                pd.DataFrame(per_sequence).to_parquet(out_dir / table_file, index=False)
     table = pd.DataFrame(per_sequence)
     rows = []
     for method, part in table.groupby("method", sort=False):
