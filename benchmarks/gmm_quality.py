@@ -27,6 +27,10 @@ with the baseline at equal training even when the machine is loaded (``--minutes
 ``--davis-train N`` trains each fold on N of its 10 DAVIS training sequences (evenly spaced in its list,
 the same on every run; validation and test unchanged): a learning curve over the amount of real data.
 
+``--paste-train NAME ...`` adds copy-paste composites (``catalogs/davis_paste.yaml``) to the training
+sequences: each fold trains on those whose background and pasted object are both among its own DAVIS
+training sequences (``protocol.fold_composites``).
+
 ``--only-folds K ...`` trains and scores only those folds: two processes of one thread each (or two
 machines) with one ``--out`` each share the folds; copy their checkpoints into one folder and rerun
 there with ``--reuse`` for the table over all folds (training is deterministic, so the split does not
@@ -72,13 +76,14 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
+from ggd_flow.errors import CatalogError  # noqa: E402
 from ggd_flow.metrics.masks import sequence_scores  # noqa: E402
 from ggd_flow.motion.gmm import GMM  # noqa: E402
 from ggd_flow.motion.infer import (  # noqa: E402
     InferenceOptions, evaluate_gmm, load_gmm, load_refiner, predict_training_sequence)
 from ggd_flow.motion.masks import MasksConfig  # noqa: E402
 from ggd_flow.motion.postprocess import binarize, classical_motion_prob  # noqa: E402
-from ggd_flow.motion.protocol import MOVERS_TEST, TOY_TRAIN, TOY_VALIDATION, davis_folds  # noqa: E402
+from ggd_flow.motion.protocol import MOVERS_TEST, TOY_TRAIN, TOY_VALIDATION, davis_folds, fold_composites  # noqa: E402
 from ggd_flow.motion.refine import MaskRefiner  # noqa: E402
 from ggd_flow.motion.refine_train import train_refiner  # noqa: E402
 from ggd_flow.motion.train import train_gmm  # noqa: E402
@@ -134,6 +139,18 @@ def load_sequence(catalog, seq: str, pixels: bool = True) -> TrainingSequence:
     return load_training_sequence(seq, open_("features"), open_("gt_masks"), open_("flow"),
                                   open_("frames") if pixels else None,
                                   synthetic=is_synthetic(catalog.sequences[seq]), use_cue=True, dense_flow=pixels)
+
+
+def composite_sources(catalog, names: list[str]) -> dict[str, frozenset[str]]:
+    """Composite name -> the DAVIS catalog names its background and pasted objects come from (its entry)."""
+    sources = {}
+    for name in names:
+        entry = catalog.sequences.get(name) or {}
+        if entry.get("source") != "davis" or not entry.get("paste"):
+            raise ValueError(f"--paste-train {name}: not a pasted DAVIS composite of the catalog "
+                             "(add catalogs/davis_paste.yaml, or entries with a 'paste:' key)")
+        sources[name] = frozenset(f"davis_{seq}" for seq in [entry["sequence"], *entry["paste"]["objects"]])
+    return sources
 
 
 def file_stem(method: str) -> str:
@@ -245,12 +262,13 @@ def per_sequence_file(count: int, only: list[int] | None) -> str:
     return f"cv_per_sequence_folds-{'-'.join(map(str, chosen))}.parquet"
 
 
-def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | None) -> None:
-    """Leave-sequences-out cross-validation over DAVIS (see the module docstring): prints one table."""
+def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | None, pasted: dict[str, frozenset[str]]) -> None:
+    """Leave-sequences-out cross-validation over DAVIS (see the module docstring): prints one table.
+    pasted: :func:`composite_sources` of ``--paste-train``."""
     folds = davis_folds(folds=args.folds)
     davis = [name for fold in folds for name in fold.test]
     data = {s: load_sequence(catalog, s, pixels=args.refine)
-            for s in davis + args.toy_train + list(TOY_VALIDATION) + args.toy_test}
+            for s in davis + args.toy_train + list(TOY_VALIDATION) + args.toy_test + list(pasted)}
     setup = GMMTrainingParams.from_params(params)
     radius = setup.val_dilation_radius
     options = MasksConfig.from_params(catalog.params_for(None)["masks"]).inference_options()
@@ -268,7 +286,11 @@ def cross_validate(args, catalog, params: dict, common: dict, out_dir: Path | No
     for index, fold in enumerate(folds):
         if index not in chosen:
             continue
-        train = [data[s] for s in [*evenly_spaced(fold.train, args.davis_train), *args.toy_train]]
+        davis_train = evenly_spaced(fold.train, args.davis_train)
+        composites = fold_composites(pasted, davis_train)
+        if pasted:
+            print(f"  fold {index}: {len(composites)} of {len(pasted)} composites train", flush=True)
+        train = [data[s] for s in [*davis_train, *composites, *args.toy_train]]
         val = [data[s] for s in fold.validation + TOY_VALIDATION]
         for name in args.variants:
             label = f"{name}, fold {index} (test {', '.join(fold.test)})"
@@ -328,6 +350,10 @@ def main() -> None:
     parser.add_argument("--davis-train", type=int, default=None, metavar="N",
                         help="with --folds: train each fold on N of its DAVIS training sequences, evenly spaced in its "
                              "list (a learning curve over the amount of real data; default all)")
+    parser.add_argument("--paste-train", nargs="+", default=[], metavar="NAME",
+                        help="with --folds: copy-paste composites (catalog names or globs, e.g. 'paste_*' of "
+                             "catalogs/davis_paste.yaml) that a fold trains on when their background and object are "
+                             "among its training sequences")
     parser.add_argument("--folds", type=int, default=0, help="cross-validate over DAVIS in this many folds (0: fixed split)")
     parser.add_argument("--only-folds", nargs="+", type=int, default=None, metavar="K",
                         help="with --folds: train and score only these fold indices (0-based), e.g. to share the folds "
@@ -360,8 +386,8 @@ def main() -> None:
     params = catalog.params_for(None)["gmm"]
     common = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.set)}
     out_dir = Path(args.out) if args.out else None
-    if (args.refine or args.reuse or args.match_steps or args.davis_train or args.only_folds) and not args.folds:
-        parser.error("--refine, --reuse, --match-steps, --davis-train and --only-folds go with --folds")
+    if (args.refine or args.reuse or args.match_steps or args.davis_train or args.only_folds or args.paste_train) and not args.folds:
+        parser.error("--refine, --reuse, --match-steps, --davis-train, --only-folds and --paste-train go with --folds")
     try:
         chosen_folds(args.folds, args.only_folds)
     except ValueError as error:
@@ -377,7 +403,13 @@ def main() -> None:
         unknown = [name for name in args.variants if name not in VARIANTS]
         if unknown:
             parser.error(f"unknown variants {unknown}; known: {list(VARIANTS)}")
-        cross_validate(args, catalog, params, common, out_dir)
+        try:
+            pasted = composite_sources(catalog, catalog.select_sequences(args.paste_train) if args.paste_train else [])
+        except CatalogError as error:
+            parser.error(f"--paste-train: {error}")
+        except ValueError as error:
+            parser.error(str(error))
+        cross_validate(args, catalog, params, common, out_dir, pasted)
         return
     setup = GMMTrainingParams.from_params(params)
     train_names, val_names = list(setup.train_sequences), list(setup.val_sequences)

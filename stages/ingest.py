@@ -25,9 +25,17 @@ SKIPPED_SHOWN = 10
 
 
 def _sequence_spec(ctx: StepContext) -> "SequenceSpec":
+    """The entry's spec; a pasted DAVIS composite without ``path`` gets the root of the catalog's
+    ``davis_<sequence>`` entry (None when there is none: :func:`check_inputs` says so)."""
+    from dataclasses import replace
+
     from ggd_flow.io.spec import SequenceSpec
 
-    return SequenceSpec.from_entry(ctx.sequence, ctx.seq)
+    spec = SequenceSpec.from_entry(ctx.sequence, ctx.seq)
+    if spec.source == "davis" and spec.path is None:
+        root = (ctx.catalog.sequences.get(f"davis_{spec.sequence}") or {}).get("path")
+        spec = replace(spec, path=Path(root) if root else None)
+    return spec
 
 
 def _generated(spec: "SequenceSpec") -> bool:
@@ -35,17 +43,33 @@ def _generated(spec: "SequenceSpec") -> bool:
     return spec.source == "toy" and spec.path is None
 
 
+def _pasted_sources(spec: "SequenceSpec") -> list["SequenceSpec"]:
+    """A DAVIS entry with ``paste:``: the DAVIS sequences it is made of (background first); else none."""
+    from dataclasses import replace
+
+    if spec.source != "davis" or spec.paste is None:
+        return []
+    return [spec] + [replace(spec, sequence=name) for name in spec.paste["objects"]]
+
+
 def source_files(ctx: StepContext) -> list[Path]:
     """Raw files that define the frames. A generated toy sequence has none: its catalog entry
-    (in the fingerprint through ``reads_sequence_config``) determines it."""
+    (in the fingerprint through ``reads_sequence_config``) determines it. A pasted DAVIS composite
+    has the files of its background and object sequences."""
     from ggd_flow.io.sources import raw_files
 
     spec = _sequence_spec(ctx)
-    return [] if _generated(spec) else raw_files(spec)
+    if _generated(spec):
+        return []
+    return sorted({f for part in _pasted_sources(spec) or [spec] for f in raw_files(part)})
 
 
 def generator_version(ctx: StepContext) -> str | None:
-    """A generated toy sequence changes with the generator's version: re-ingest then."""
+    """A generated toy sequence or pasted composite changes with its generator's version: re-ingest then."""
+    if ctx.sequence.get("source") == "davis" and ctx.sequence.get("paste") is not None:
+        from ggd_flow.io.composite import GENERATOR_VERSION as COMPOSITE_VERSION
+
+        return f"composite {COMPOSITE_VERSION}"
     if ctx.sequence.get("source") != "toy" or ctx.sequence.get("path"):
         return None
     from ggd_flow.toy.generator import GENERATOR_VERSION
@@ -67,6 +91,9 @@ def check_inputs(ctx: StepContext) -> list[str]:
             ToyConfig.from_options(spec.toy_options, where=f"catalog sequence '{ctx.seq}'")
         except CatalogError as exc:
             problems.append(str(exc))
+    elif spec.path is None:
+        problems.append(f"sequence '{ctx.seq}' pastes onto DAVIS '{spec.sequence}' but has no 'path:' and the catalog has "
+                        f"no 'davis_{spec.sequence}' entry to take the DAVIS root from; give 'path:' (the DAVIS root)")
     elif not (spec.path.is_file() if spec.source == "video" else spec.path.is_dir()):
         kind = "video file" if spec.source == "video" else "folder"
         problems.append(f"path {spec.path} is not an existing {kind}; fix 'path:' of sequence '{ctx.seq}'")
@@ -96,6 +123,14 @@ def run(ctx: StepContext) -> dict:
 
         workers = ctx.threads or threads_per_worker(1)  # the worker's share of the cores; one process: all of them
         spec = replace(spec, path=ensure_toy_sequence(toy_folder(ctx.catalog.data_dir, ctx.seq), toy, workers))
+    elif spec.paste is not None:
+        # Objects pasted onto a DAVIS sequence: a DAVIS root of its own in the data directory, written anew
+        # whenever the step runs (a few seconds), so a changed source file never leaves an old composite.
+        from ggd_flow.io.composite import paste_config, write_davis_composite
+
+        folder = write_davis_composite(toy_folder(ctx.catalog.data_dir, ctx.seq), spec.path, spec.sequence,
+                                       paste_config(spec.paste, f"catalog sequence '{ctx.seq}'"))
+        spec = replace(spec, path=folder, sequence=folder.name)
     paths = IngestPaths(**{name: ctx.output_path(name) for name in STAGE.outputs})
     source = open_source(spec, config.assoc_max_dt)
     for message in frame_list_warnings(source.path, [frame.source_file for frame in source.frames], source.timestamps()):

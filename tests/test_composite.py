@@ -1,4 +1,5 @@
-"""Composite sequences: DAVIS objects pasted onto a static TUM-layout background (ggd_flow.io.composite)."""
+"""Composite sequences: DAVIS objects pasted onto a static TUM-layout background, or onto another DAVIS
+sequence (ggd_flow.io.composite)."""
 
 from __future__ import annotations
 
@@ -16,8 +17,9 @@ from ggd_flow.io import composite
 from ggd_flow.io.camera import KNOWN_CAMERAS
 from ggd_flow.io.composite import (
     CompositeConfig, Cutout, Placement, choose_start, cut_out, davis_frame, is_spoiled, paste_objects,
-    pinhole_coordinates, plan_tracks, read_stamp, union_mask, write_composite_sequence,
+    pinhole_coordinates, plan_tracks, read_stamp, union_mask, write_composite_sequence, write_davis_composite,
 )
+from ggd_flow.io.davis import list_davis_sequence
 from ggd_flow.io.sources import open_source
 from ggd_flow.io.spec import SequenceSpec
 
@@ -339,6 +341,50 @@ def test_bad_inputs_name_the_file_and_what_to_do(inputs, tmp_path):
     with pytest.raises(InputDataError, match=r"bare has no camera.yaml; write one"):
         write_composite_sequence(tmp_path / "o", bare, davis, CONFIG)
     assert not (tmp_path / "o").exists()
+
+
+def test_davis_background_keeps_its_own_mask_and_adds_the_pasted_one(inputs, tmp_path):
+    _, davis, _ = inputs
+    config = CompositeConfig(sequences=("bar",), coverage=0.15, seed=2)
+    out = write_davis_composite(tmp_path / "blob__bar", davis, "blob", config)
+    assert sorted(p.name for p in out.iterdir()) == ["Annotations", "JPEGImages", "composite.json"]
+    pairs, background = list_davis_sequence(out, "blob__bar"), list_davis_sequence(davis, "blob")
+    assert len(pairs) == len(background) == 10 and all(frame.suffix == ".jpg" for frame, _ in pairs)
+    pasted_share = []
+    for t, ((frame_path, mask_path), (bg_frame, bg_mask)) in enumerate(zip(pairs, background)):
+        mask, own = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED) == 255, cv2.imread(str(bg_mask), cv2.IMREAD_UNCHANGED) == 255
+        assert (mask | ~own).all(), f"frame {t}: the background's own object stays in the ground truth"
+        added = mask & ~own
+        assert added.any(), f"frame {t}: the pasted object is in the ground truth"
+        # away from the objects the frame is the background as the same JPEG encoder gives it
+        original = cv2.imread(str(bg_frame))
+        encoded = cv2.imdecode(cv2.imencode(".jpg", original, [cv2.IMWRITE_JPEG_QUALITY, 95])[1], cv2.IMREAD_COLOR)
+        far = cv2.dilate(mask.astype(np.uint8), np.ones((33, 33), np.uint8)) == 0  # 16 px: other JPEG blocks
+        assert far.any() and np.abs(cv2.imread(str(frame_path)).astype(int) - encoded.astype(int))[far].max() <= 1
+        pasted_share.append(added.mean())
+    stamp = read_stamp(out)
+    assert stamp["background"] == "davis:blob" and [o["sequence"] for o in stamp["objects"]] == ["bar"]
+    assert stamp["frames"] == 10 and stamp["mean_coverage"] >= np.mean(pasted_share) - 1e-6
+    assert stamp["mean_coverage"] == pytest.approx(0.15, rel=0.1)
+    again = write_davis_composite(tmp_path / "again" / "blob__bar", davis, "blob", config)
+    for (a, m), (b, n) in zip(pairs, list_davis_sequence(again, "blob__bar")):
+        assert a.read_bytes() == b.read_bytes() and m.read_bytes() == n.read_bytes()  # reproducible
+
+
+def test_davis_background_errors_and_replacement(inputs, tmp_path):
+    _, davis, _ = inputs
+    with pytest.raises(InputDataError, match=r"DAVIS background sequence 'nope' is not under .*choose one of: bar, blob"):
+        write_davis_composite(tmp_path / "x", davis, "nope", CompositeConfig(sequences=("bar",)))
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    with pytest.raises(InputDataError, match="mine exists and is not a composite sequence folder"):
+        write_davis_composite(other, davis, "blob", CompositeConfig(sequences=("bar",)))
+    assert (other / "notes.txt").read_text() == "keep"
+    out = write_davis_composite(tmp_path / "c", davis, "blob", CompositeConfig(sequences=("bar",), coverage=0.1))
+    write_davis_composite(out, davis, "bar", CompositeConfig(sequences=("blob",), coverage=0.1))
+    assert read_stamp(out)["background"] == "davis:bar" and len(list_davis_sequence(out, "c")) == 8
+    assert not list(tmp_path.glob(".c.*")), "no temporary folder left behind"
 
 
 def test_cli_writes_and_reports_the_coverage(inputs, tmp_path, capsys):

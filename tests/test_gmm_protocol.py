@@ -13,7 +13,7 @@ from ggd_flow.engine.catalog import load_catalog
 from ggd_flow.engine.runner import Pipeline
 from ggd_flow.errors import InputDataError
 from ggd_flow.motion.protocol import (DAVIS_2016, MOVERS_TEST, MOVERS_VALIDATION, SPLITS, STATIC_TEST,
-                                      STATIC_VALIDATION, TOY_TRAIN, TOY_VALIDATION, davis_folds)
+                                      STATIC_VALIDATION, TOY_TRAIN, TOY_VALIDATION, davis_folds, fold_composites)
 
 ROOT = Path(__file__).resolve().parents[1]
 DAVIS_CATALOG = ROOT / "catalogs" / "davis.yaml"
@@ -31,6 +31,41 @@ def test_every_davis_sequence_is_tested_once_by_a_model_that_never_saw_it():
         assert len(fold.test) + len(fold.validation) + len(fold.train) == 14
     with pytest.raises(ValueError, match="do not split into 4 equal folds"):
         davis_folds(folds=4)
+
+
+def _paste_script():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("paste_sequences", ROOT / "benchmarks" / "paste_sequences.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_paste_catalog_is_the_scripts_and_reads_the_one_davis_root():
+    paste = _paste_script()
+    catalog_file = ROOT / "catalogs" / "davis_paste.yaml"
+    assert catalog_file.read_text() == paste.catalog_text(), "rerun benchmarks/paste_sequences.py --catalog catalogs/davis_paste.yaml"
+    entries = yaml.safe_load(catalog_file.read_text())["sequences"]
+    assert len(entries) == 42 and all("path" not in entry for entry in entries.values())  # the root comes from davis.yaml
+    catalog = load_catalog([ROOT / "catalog.yaml", DAVIS_CATALOG, catalog_file], data_dir=Path("/nonexistent"))
+    for name, entry in entries.items():
+        assert f"davis_{entry['sequence']}" in catalog.sequences and name == f"paste_{entry['sequence']}__{entry['paste']['objects'][0]}"
+        assert 0.05 <= entry["paste"]["coverage"] <= 0.2
+
+
+def test_a_fold_trains_only_on_composites_of_its_own_training_sequences():
+    pairs = _paste_script().composite_pairs()
+    assert len(pairs) == 42 == len(set(pairs)) and all(bg != obj for bg, obj in pairs)
+    sources = {f"paste_{bg}__{obj}": frozenset({f"davis_{bg}", f"davis_{obj}"}) for bg, obj in pairs}
+    for fold in davis_folds():
+        kept = fold_composites(sources, fold.train)
+        assert len(kept) >= 20, "each fold keeps about two composites per real training sequence"
+        for name in kept:
+            assert sources[name] <= set(fold.train)
+        unseen = set(fold.test) | set(fold.validation)
+        assert all(not (used & unseen) for name, used in sources.items() if name in kept)
+        assert all(used & unseen for name, used in sources.items() if name not in kept)
+    assert fold_composites({"a": frozenset({"davis_dog"}), "b": frozenset()}, ["davis_dog", "davis_cows"]) == ["a"]
 
 
 def test_validation_and_test_share_no_sequence_and_exist_in_the_catalogs():

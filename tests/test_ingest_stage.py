@@ -321,3 +321,60 @@ def test_camera_names_and_files_follow_one_rule(tmp_path):
         run_sequential(pipeline, pipeline.plan(stage="ingest", seqs=["named"])[0])
     run_sequential(pipeline, pipeline.plan(stage="ingest", seqs=["filed"])[0])
     assert zarr.open(str(frames_dir(pipeline, "filed") / "frames.zarr"), mode="r").attrs["camera"] == str(tmp_path / "cams" / "small")
+
+
+def _write_tiny_davis(root: Path) -> None:
+    """Two 8-frame DAVIS sequences: 'walk' (a square moving right) and 'ball' (a disc moving down)."""
+    rng = np.random.default_rng(7)
+    rows, cols = np.mgrid[0:40, 0:60]
+    for seq in ("walk", "ball"):
+        (root / "JPEGImages/480p" / seq).mkdir(parents=True)
+        (root / "Annotations/480p" / seq).mkdir(parents=True)
+        for i in range(8):
+            if seq == "walk":
+                mask = (rows >= 5) & (rows < 15) & (cols >= 4 + 2 * i) & (cols < 14 + 2 * i)
+            else:
+                mask = (rows - 12 - i) ** 2 + (cols - 40) ** 2 <= 36
+            cv2.imwrite(str(root / "JPEGImages/480p" / seq / f"{i:05d}.jpg"), rng.integers(0, 256, (40, 60, 3), dtype=np.uint8))
+            cv2.imwrite(str(root / "Annotations/480p" / seq / f"{i:05d}.png"), np.where(mask, 255, 0).astype(np.uint8))
+
+
+def test_a_pasted_davis_composite_is_generated_once_and_takes_the_davis_root_of_its_background(tmp_path):
+    davis = tmp_path / "davis"
+    _write_tiny_davis(davis)
+    sequences = {"davis_walk": {"source": "davis", "path": str(davis), "sequence": "walk"},
+                 "davis_ball": {"source": "davis", "path": str(davis), "sequence": "ball"},
+                 "paste_walk__ball": {"source": "davis", "sequence": "walk", "resolution": None,
+                                      "paste": {"objects": ["ball"], "coverage": 0.08, "seed": 3}}}
+    pipeline, manifests = ingest(tmp_path, sequences)
+    raw = pipeline.catalog.data_dir / "01_raw" / "paste_walk__ball"
+    stamp = json.loads((raw / "composite.json").read_text())
+    assert stamp["background"] == "davis:walk" and stamp["davis_root"] == str(davis)
+    masks = zarr.open(str(frames_dir(pipeline, "paste_walk__ball") / "gt_masks.zarr"), mode="r")
+    own = zarr.open(str(frames_dir(pipeline, "davis_walk") / "gt_masks.zarr"), mode="r")
+    assert masks.shape == (8, 40, 60)
+    for t in range(8):
+        assert (masks[t] | ~own[t]).all() and (masks[t] & ~own[t]).any()  # its own object and the pasted one
+    # Up to date on a rerun; a changed object source re-ingests it (its files are in the fingerprint).
+    assert make_pipeline(tmp_path, sequences).plan(stage="ingest")[0] == []
+    mask_file = davis / "Annotations/480p/ball/00003.png"
+    cv2.imwrite(str(mask_file), np.zeros((40, 60), np.uint8))
+    plan, _ = make_pipeline(tmp_path, sequences).plan(stage="ingest")
+    assert sorted(step.key[1] for step in plan) == ["davis_ball", "paste_walk__ball"]
+    pipeline, _ = ingest(tmp_path, sequences)
+    masks = zarr.open(str(frames_dir(pipeline, "paste_walk__ball") / "gt_masks.zarr"), mode="r")
+    np.testing.assert_array_equal(masks[3], own[3])  # the object's frame is empty now, and so is its pasted copy
+    assert (masks[4] & ~own[4]).any()
+
+
+def test_a_pasted_composite_needs_a_davis_root_and_valid_paste_keys(tmp_path):
+    orphan = {"p": {"source": "davis", "sequence": "walk", "paste": {"objects": ["ball"]}}}
+    with pytest.raises(GGDError, match=r"pastes onto DAVIS 'walk' but has no 'path:' and the catalog has no 'davis_walk' entry"):
+        ingest(tmp_path, orphan)
+    for paste, message in (({"objects": ["ball"], "speed": 2}, "paste key 'speed' is unknown; allowed: objects, coverage"),
+                           ({"coverage": 0.1}, "paste needs 'objects', a list of DAVIS sequence names"),
+                           ({"objects": ["ball"], "coverage": 2.0}, "paste: composite option 'coverage' = 2.0 is invalid"),
+                           ("ball", "'paste' must be a mapping")):
+        entry = {"source": "davis", "path": str(tmp_path), "sequence": "walk", "paste": paste}
+        with pytest.raises(CatalogError, match=message):
+            make_pipeline(tmp_path, {"p": entry})

@@ -1,4 +1,4 @@
-"""Composite test sequences: moving DAVIS objects pasted onto a real static sequence (TUM layout).
+"""Composite sequences: moving DAVIS objects pasted onto a real static sequence (TUM layout), or onto another DAVIS sequence.
 
 Each object is a DAVIS 2016 foreground object cut out by its annotated mask, from a run of
 consecutive DAVIS frames (so it deforms and moves as in its video), scaled so that the objects
@@ -20,8 +20,14 @@ Layout of the output folder (read as ``source: tum``)::
     composite.json     config, DAVIS frames used (inclusive runs), scales, drifts, mean coverage
                        (the stamp; written last)
 
+:func:`write_davis_composite` pastes onto a DAVIS sequence instead (training data for the motion
+model: real backgrounds with a real object of their own and a second, pasted one). It writes a
+DAVIS root holding one sequence, named after the folder: ``JPEGImages/480p/<name>/%05d.jpg`` and
+``Annotations/480p/<name>/%05d.png``, the background's own annotation united with the pasted
+masks (both move), and ``composite.json`` at the root, written last.
+
 The algorithm functions (:func:`cut_out`, :func:`paste_objects`, :func:`plan_tracks`, ...) work in
-memory; :func:`write_composite_sequence` reads the inputs and writes the folder crash-safely.
+memory; the two writers read the inputs and write their folder crash-safely.
 """
 
 from __future__ import annotations
@@ -37,7 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ggd_flow.errors import InputDataError
+from ggd_flow.errors import CatalogError, InputDataError
 from ggd_flow.io.camera import CAMERA_FILE_NAME, CameraModel, load_camera_file
 from ggd_flow.io.davis import DAVIS_QUALITY, davis_sequences, list_davis_sequence
 from ggd_flow.io.images import read_color_image, read_mask_png
@@ -68,6 +74,29 @@ _LARGE_RUN = 0.8
 """A drawn start frame's run shows the object at least this large (mean area) relative to the largest run."""
 _COVERAGE_TOLERANCE = 0.02
 """Relative: calibration stops once the mean coverage is this close to the target."""
+
+
+PASTE_KEYS = {"objects": "sequences", "coverage": "coverage", "drift": "drift", "seed": "seed",
+              "object_scale": "object_scale", "start_frames": "start_frames", "feather": "feather"}
+"""A DAVIS catalog entry's ``paste:`` keys -> :class:`CompositeConfig` fields (``objects``: a list of
+DAVIS sequence names, one object from each)."""
+
+
+def paste_config(options: object, where: str) -> "CompositeConfig":
+    """The :class:`CompositeConfig` of a DAVIS entry's ``paste:`` mapping; CatalogError naming the key at fault."""
+    if not isinstance(options, dict):
+        raise CatalogError(f"{where}: 'paste' must be a mapping like {{objects: [dog], coverage: 0.12}}, got {options!r}")
+    unknown = sorted(set(options) - set(PASTE_KEYS))
+    if unknown:
+        raise CatalogError(f"{where}: paste key '{unknown[0]}' is unknown; allowed: {', '.join(PASTE_KEYS)}")
+    objects = options.get("objects")
+    if not isinstance(objects, list) or not objects or not all(isinstance(o, str) and o for o in objects):
+        raise CatalogError(f"{where}: paste needs 'objects', a list of DAVIS sequence names (one object each), got {objects!r}")
+    fields = {PASTE_KEYS[key]: tuple(value) if isinstance(value, list) else value for key, value in options.items()}
+    try:
+        return CompositeConfig(**{**fields, "objects": len(objects)})
+    except InputDataError as exc:
+        raise CatalogError(f"{where}: paste: {exc}") from None
 
 
 def _is_number(value: object) -> bool:
@@ -463,9 +492,7 @@ def write_composite_sequence(out_dir: Path, background_dir: Path, davis_root: Pa
     is missing or unreadable.
     """
     out_dir, background_dir, davis_root = Path(out_dir), Path(background_dir), Path(davis_root)
-    if out_dir.exists() and not (out_dir.is_dir() and (read_stamp(out_dir) is not None or not any(out_dir.iterdir()))):
-        raise InputDataError(f"{out_dir} exists and is not a composite sequence folder (no {STAMP_FILE}); "
-                             "remove it or choose another output folder")
+    _check_replaceable(out_dir)
     entries, camera = _read_background(background_dir)
     first = read_color_image(background_dir / entries[0].filename, frame=0)
     size = first.shape[:2]
@@ -477,24 +504,92 @@ def write_composite_sequence(out_dir: Path, background_dir: Path, davis_root: Pa
     pinhole_xy = pinhole_coordinates(camera.intrinsics(), np.array(camera.distortion, np.float64), size) if camera.has_distortion else None
     tracks = plan_tracks(object_cutouts, size, config, pinhole_xy)
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    partial = out_dir.with_name(f".{out_dir.name}.partial-{os.getpid()}")
-    shutil.rmtree(partial, ignore_errors=True)
-    try:
+    def fill(partial: Path) -> dict:
         coverage = _write_frames(partial, background_dir, entries, size, object_cutouts, tracks, pinhole_xy, config.feather)
         for name in ("groundtruth.txt", CAMERA_FILE_NAME):
             if (background_dir / name).is_file():
                 shutil.copyfile(background_dir / name, partial / name)
-        stamp = {
-            "generator": "ggd_flow.io.composite", "generator_version": GENERATOR_VERSION,
-            "config": json.loads(json.dumps(dataclasses.asdict(config))),
-            "background": str(background_dir), "davis_root": str(davis_root), "frames": frames,
-            "objects": [{"sequence": seq, "davis_frames": _runs(used), "scale": round(track.scale, 6),
-                         "drift_px": [round(track.end[0] - track.start[0], 3), round(track.end[1] - track.start[1], 3)]}
-                        for seq, used, track in zip(config.object_sequences(), davis_frames, tracks)],
-            "mean_coverage": round(float(np.mean(coverage)), 6),
-            "coverage_range": [round(float(np.min(coverage)), 6), round(float(np.max(coverage)), 6)],
-        }
+        return _stamp(config, str(background_dir), davis_root, davis_frames, tracks, coverage)
+
+    return _write_atomically(out_dir, fill)
+
+
+def write_davis_composite(out_dir: Path, davis_root: Path, background: str, config: CompositeConfig,
+                          jpeg_quality: int = 95) -> Path:
+    """Composite DAVIS objects (``config``) onto the DAVIS sequence ``background`` of ``davis_root``
+    into ``out_dir``, a DAVIS root with the one sequence ``out_dir.name`` (replacing an older
+    composite there), and return ``out_dir``. The composite has the background's length; its masks
+    are the background's annotation united with the pasted objects'. DAVIS frames are undistorted
+    (pinhole), so objects are pasted without a lens model.
+
+    Raises ``InputDataError`` when ``out_dir`` holds something other than a composite, or an input
+    is missing or unreadable.
+    """
+    out_dir, davis_root = Path(out_dir), Path(davis_root)
+    _check_replaceable(out_dir)
+    if background not in davis_sequences(davis_root):
+        raise InputDataError(f"DAVIS background sequence '{background}' is not under {davis_root / 'JPEGImages' / DAVIS_QUALITY}; "
+                             f"choose one of: {', '.join(davis_sequences(davis_root)) or '(none: give the DAVIS root)'}")
+    pairs = list_davis_sequence(davis_root, background)
+    if not pairs:
+        raise InputDataError(f"DAVIS sequence folder {davis_root / 'JPEGImages' / DAVIS_QUALITY / background} holds no frames; "
+                             "choose another background")
+    size = read_color_image(pairs[0][0], frame=0).shape[:2]
+    davis_frames, object_cutouts = _load_objects(davis_root, config, len(pairs))
+    tracks = plan_tracks(object_cutouts, size, config)
+
+    def fill(partial: Path) -> dict:
+        name = out_dir.name
+        frame_dir, mask_dir = partial / "JPEGImages" / DAVIS_QUALITY / name, partial / "Annotations" / DAVIS_QUALITY / name
+        frame_dir.mkdir(parents=True)
+        mask_dir.mkdir(parents=True)
+        coverage = []
+        for t, (image_path, mask_path) in enumerate(pairs):
+            image = read_color_image(image_path, frame=t)
+            if image.shape[:2] != size:
+                raise InputDataError(f"{image_path}: image is {image.shape[1]}x{image.shape[0]}, but the first frame is "
+                                     f"{size[1]}x{size[0]}; all background frames must share one size", frame=t)
+            own = read_mask_png(mask_path, frame=t)
+            frame, pasted = paste_objects(image, *_frame_objects(object_cutouts, tracks, t), None, config.feather)
+            mask = own | pasted
+            _write_image(frame_dir / f"{t:05d}.jpg", np.ascontiguousarray(frame[:, :, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
+            _write_image(mask_dir / f"{t:05d}.png", np.where(mask, 255, 0).astype(np.uint8))
+            coverage.append(float(pasted.mean()))
+        return _stamp(config, f"davis:{background}", davis_root, davis_frames, tracks, coverage)
+
+    return _write_atomically(out_dir, fill)
+
+
+def _check_replaceable(out_dir: Path) -> None:
+    """A writer replaces only an older composite (or an empty folder): anything else is the user's."""
+    if out_dir.exists() and not (out_dir.is_dir() and (read_stamp(out_dir) is not None or not any(out_dir.iterdir()))):
+        raise InputDataError(f"{out_dir} exists and is not a composite sequence folder (no {STAMP_FILE}); "
+                             "remove it or choose another output folder")
+
+
+def _stamp(config: CompositeConfig, background: str, davis_root: Path, davis_frames: list[list[int]],
+           tracks: list[ObjectTrack], coverage: list[float]) -> dict:
+    """The ``composite.json`` record; ``coverage``: the pasted objects' share of each frame."""
+    return {
+        "generator": "ggd_flow.io.composite", "generator_version": GENERATOR_VERSION,
+        "config": json.loads(json.dumps(dataclasses.asdict(config))),
+        "background": background, "davis_root": str(davis_root), "frames": len(coverage),
+        "objects": [{"sequence": seq, "davis_frames": _runs(used), "scale": round(track.scale, 6),
+                     "drift_px": [round(track.end[0] - track.start[0], 3), round(track.end[1] - track.start[1], 3)]}
+                    for seq, used, track in zip(config.object_sequences(), davis_frames, tracks)],
+        "mean_coverage": round(float(np.mean(coverage)), 6),
+        "coverage_range": [round(float(np.min(coverage)), 6), round(float(np.max(coverage)), 6)],
+    }
+
+
+def _write_atomically(out_dir: Path, fill) -> Path:
+    """Build the folder in a hidden sibling (``fill(partial) -> stamp``), write the stamp last and swap
+    it into place: an interrupted run leaves no folder a later run would take for a composite."""
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    partial = out_dir.with_name(f".{out_dir.name}.partial-{os.getpid()}")
+    shutil.rmtree(partial, ignore_errors=True)
+    try:
+        stamp = fill(partial)
         (partial / STAMP_FILE).write_text(json.dumps(stamp, indent=2) + "\n")
         swap_into_place(partial, out_dir)
     except BaseException:
@@ -588,8 +683,8 @@ def _write_frames(folder: Path, background_dir: Path, entries: list, size: tuple
                                  f"first frame is {size[1]}x{size[0]}; all background frames must share one size", frame=t)
         frame, mask = paste_objects(background, *_frame_objects(object_cutouts, tracks, t), pinhole_xy, feather)
         name = f"{Path(entry.filename).stem}.png"
-        _write_png(folder / "rgb" / name, np.ascontiguousarray(frame[:, :, ::-1]))
-        _write_png(folder / MASKS_FOLDER / name, np.where(mask, 255, 0).astype(np.uint8))
+        _write_image(folder / "rgb" / name, np.ascontiguousarray(frame[:, :, ::-1]))
+        _write_image(folder / MASKS_FOLDER / name, np.where(mask, 255, 0).astype(np.uint8))
         coverage.append(float(mask.mean()))
         lines.append(f"{entry.timestamp:.6f} rgb/{name}\n")
     (folder / "rgb.txt").write_text(f"# color images\n# file: composite of '{background_dir.name}' (ggd_flow.io.composite)\n"
@@ -597,6 +692,6 @@ def _write_frames(folder: Path, background_dir: Path, entries: list, size: tuple
     return coverage
 
 
-def _write_png(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
+def _write_image(path: Path, image: np.ndarray, options: list[int] | None = None) -> None:
+    if not cv2.imwrite(str(path), image, options or []):
         raise InputDataError(f"could not write {path}; check that the disk is writable and not full")

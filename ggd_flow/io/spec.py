@@ -25,7 +25,7 @@ SOURCE_KEYS: dict[str, frozenset[str]] = {
     "wildslam": _COMMON_KEYS | {"fps"},
     "images": _COMMON_KEYS | {"fps"},
     "video": _COMMON_KEYS | {"fps"},
-    "davis": _COMMON_KEYS | {"sequence", "fps"},
+    "davis": _COMMON_KEYS | {"sequence", "fps", "paste"},
 }
 """Catalog keys each source accepts (besides the pipeline keys). ``toy`` passes every other key
 to the toy generator, which validates them."""
@@ -71,6 +71,12 @@ class SequenceSpec:
     """Frame rate for timestamps when the source has none (video, numbered images, DAVIS)."""
     toy_options: dict = field(default_factory=dict)
     """For ``toy``: the generator's keys (seed, frames, size, movers, ...)."""
+    paste: dict | None = None
+    """For ``davis``: DAVIS objects pasted onto the sequence, which ingest then generates into the data
+    directory (``objects``: the DAVIS sequences to take them from, one object each; ``coverage``, ``drift``,
+    ``seed``, ...: :func:`ggd_flow.io.composite.paste_config`); None: the sequence as it is. Without ``path``
+    such an entry reads the DAVIS root of the catalog's ``davis_<sequence>`` entry, so the root stays one
+    setting."""
 
     @classmethod
     def from_entry(cls, entry: dict, seq: str) -> "SequenceSpec":
@@ -93,6 +99,8 @@ class SequenceSpec:
                     + did_you_mean(unknown[0], allowed)
                 )
             for key in _REQUIRED_KEYS[source]:
+                if key == "path" and entry.get("paste") is not None:
+                    continue  # a pasted composite may take the DAVIS root of the catalog's davis_<sequence> entry
                 if entry.get(key) in (None, ""):
                     raise CatalogError(f"{where}: source '{source}' needs key '{key}' (see docs/ingest.md)")
         camera = entry.get("camera")
@@ -105,6 +113,11 @@ class SequenceSpec:
         if sequence is not None and not isinstance(sequence, str):
             raise CatalogError(f"{where}: key 'sequence' must be a DAVIS sequence name, got {sequence!r}")
         resolution = _resolution(entry["resolution"], where) if "resolution" in entry else "unset"
+        paste = entry.get("paste")
+        if paste is not None:
+            from ggd_flow.io.composite import paste_config  # only for entries that paste (it loads OpenCV)
+
+            paste_config(paste, where)
         path = entry.get("path")
         return cls(
             seq=seq,
@@ -115,6 +128,7 @@ class SequenceSpec:
             sequence=sequence,
             fps=None if fps is None else float(fps),
             toy_options=toy_options,
+            paste=paste,
         )
 
 

@@ -41,7 +41,8 @@ MAX_TUM_DEPTH_M = np.iinfo(np.uint16).max / TUM_DEPTH_SCALE
 
 
 def toy_folder(data_dir: Path, seq: str) -> Path:
-    """Where the ingest stage generates catalog sequence ``seq`` (``movers.csv`` and the rest) under ``data_dir``."""
+    """Where the ingest stage generates catalog sequence ``seq`` under ``data_dir``: a toy sequence (``movers.csv`` and
+    the rest) or a DAVIS entry's pasted composite."""
     return data_dir / RAW_FOLDER / seq
 
 

@@ -60,3 +60,14 @@ def davis_folds(sequences: Sequence[str] = DAVIS_2016, folds: int = 7) -> list[F
     return [Fold(blocks[k], blocks[(k + 1) % folds],
                  tuple(n for j, block in enumerate(blocks) if j not in (k, (k + 1) % folds) for n in block))
             for k in range(folds)]
+
+
+def fold_composites(sources: dict[str, frozenset[str]], train: Sequence[str]) -> list[str]:
+    """The composite training sequences a fold may use: those built only from its own training sequences.
+
+    sources: composite name -> the catalog names of the sequences its background and pasted objects come
+    from (``davis_<name>``); a composite with a validation or test sequence's background or object would
+    show the fold what it is scored on. Order kept.
+    """
+    allowed = set(train)
+    return [name for name, used in sources.items() if used and used <= allowed]
