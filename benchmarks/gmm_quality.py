@@ -88,7 +88,7 @@ from ggd_flow.motion.refine import MaskRefiner  # noqa: E402
 from ggd_flow.motion.refine_train import train_refiner  # noqa: E402
 from ggd_flow.motion.train import train_gmm  # noqa: E402
 from ggd_flow.motion.training_config import GMMTrainingParams  # noqa: E402
-from ggd_flow.motion.training_data import TrainingSequence, is_synthetic, load_training_sequence  # noqa: E402
+from ggd_flow.motion.training_data import TrainingSequence, is_pasted, is_synthetic, load_training_sequence  # noqa: E402
 
 VARIANTS: dict[str, dict] = {
     "gmm (default)": {},
@@ -108,6 +108,8 @@ VARIANTS: dict[str, dict] = {
     "cue gain": {"cue_gain_min": 0.33, "cue_gain_max": 1.5},
     # twice the unrolled mask-feedback frames: the model holds a mover that stands still longer in training
     "feedback 10": {"feedback_steps": 10},
+    # with --paste-train: a third of the real clips from the composites (by length they take about two thirds)
+    "paste share 1/3": {"paste_fraction": 1 / 3},
 }
 """Variant name -> overrides of the catalog's ``gmm:`` block."""
 
@@ -138,7 +140,8 @@ def load_sequence(catalog, seq: str, pixels: bool = True) -> TrainingSequence:
 
     return load_training_sequence(seq, open_("features"), open_("gt_masks"), open_("flow"),
                                   open_("frames") if pixels else None,
-                                  synthetic=is_synthetic(catalog.sequences[seq]), use_cue=True, dense_flow=pixels)
+                                  synthetic=is_synthetic(catalog.sequences[seq]), use_cue=True, dense_flow=pixels,
+                                  pasted=is_pasted(catalog.sequences[seq]))
 
 
 def composite_sources(catalog, names: list[str]) -> dict[str, frozenset[str]]:

@@ -28,6 +28,7 @@ def check_inputs(ctx: StepContext) -> list[str]:
     from pathlib import Path
 
     from ggd_flow.io.davis import DAVIS_QUALITY
+    from ggd_flow.io.spec import davis_root
     from ggd_flow.motion.training_data import check_split, missing_davis_message
 
     train, val = check_split(ctx.param("gmm.train_sequences"), ctx.param("gmm.val_sequences"), ctx.catalog.sequences)
@@ -36,7 +37,8 @@ def check_inputs(ctx: StepContext) -> list[str]:
         entry = ctx.catalog.sequences[seq]
         if entry.get("source") != "davis":
             continue
-        folder = Path(entry["path"]) / "JPEGImages" / DAVIS_QUALITY / str(entry["sequence"])
+        root = davis_root(entry, ctx.catalog.sequences)  # a pasted composite: its background's
+        folder = Path(root or "<no DAVIS root>") / "JPEGImages" / DAVIS_QUALITY / str(entry["sequence"])
         if not folder.is_dir():
             missing[seq] = str(folder)
             files.append(str(ctx.catalog.sequence_files.get(seq)))
@@ -47,7 +49,8 @@ def check_inputs(ctx: StepContext) -> list[str]:
 def run(ctx: StepContext) -> dict:
     from ggd_flow.motion.fit import ResumeFile, fit_motion_model
     from ggd_flow.motion.training_config import GMMTrainingParams
-    from ggd_flow.motion.training_data import check_feature_attributes, check_split, is_synthetic, load_training_sequence
+    from ggd_flow.motion.training_data import (check_feature_attributes, check_split, is_pasted, is_synthetic,
+                                               load_training_sequence)
 
     params = GMMTrainingParams.from_params(ctx.param("gmm"))  # all of it, so a bad refiner setting fails now
     train_names, val_names = check_split(params.train_sequences, params.val_sequences, ctx.catalog.sequences)
@@ -58,7 +61,7 @@ def run(ctx: StepContext) -> dict:
         return [load_training_sequence(seq, ctx.load("features", seq), ctx.load("gt_masks", seq), ctx.load("flow", seq),
                                        ctx.load("frames", seq) if params.refine else None,
                                        synthetic=is_synthetic(ctx.catalog.sequences[seq]), use_cue=params.use_cue,
-                                       dense_flow=params.uses_dense_flow)
+                                       dense_flow=params.uses_dense_flow, pasted=is_pasted(ctx.catalog.sequences[seq]))
                 for seq in ctx.progress(names, desc=desc)]
 
     train = load(train_names, "loading training sequences")

@@ -29,11 +29,11 @@ def _sequence_spec(ctx: StepContext) -> "SequenceSpec":
     ``davis_<sequence>`` entry (None when there is none: :func:`check_inputs` says so)."""
     from dataclasses import replace
 
-    from ggd_flow.io.spec import SequenceSpec
+    from ggd_flow.io.spec import SequenceSpec, davis_root
 
     spec = SequenceSpec.from_entry(ctx.sequence, ctx.seq)
     if spec.source == "davis" and spec.path is None:
-        root = (ctx.catalog.sequences.get(f"davis_{spec.sequence}") or {}).get("path")
+        root = davis_root(ctx.sequence, ctx.catalog.sequences)
         spec = replace(spec, path=Path(root) if root else None)
     return spec
 

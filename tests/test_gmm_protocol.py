@@ -14,6 +14,7 @@ from ggd_flow.engine.runner import Pipeline
 from ggd_flow.errors import InputDataError
 from ggd_flow.motion.protocol import (DAVIS_2016, MOVERS_TEST, MOVERS_VALIDATION, SPLITS, STATIC_TEST,
                                       STATIC_VALIDATION, TOY_TRAIN, TOY_VALIDATION, davis_folds, fold_composites)
+from ggd_flow.motion.training_data import is_pasted, is_synthetic
 
 ROOT = Path(__file__).resolve().parents[1]
 DAVIS_CATALOG = ROOT / "catalogs" / "davis.yaml"
@@ -123,3 +124,15 @@ def test_gmm_train_with_davis_in_place_plans(shared_dir, tmp_path):
     pipeline = Pipeline(load_catalog([ROOT / "catalog.yaml", DAVIS_CATALOG], data_dir=tmp_path / "data"))
     plan, _ = pipeline.plan(stage="gmm_train")
     assert ("gmm_train", None) in [step.key for step in plan]
+
+
+def test_gmm_train_with_composites_checks_their_davis_root_and_draws_them_as_composites(tmp_path):
+    moved = tmp_path / "davis.yaml"
+    moved.write_text(DAVIS_CATALOG.read_text().replace("../../shared/data/davis2016", str(tmp_path / "no_davis")))
+    split = tmp_path / "split.yaml"
+    split.write_text(yaml.safe_dump({"params": {"gmm": {"train_sequences": ["paste_camel__dog"], "val_sequences": ["toy_val_1"]}}}))
+    catalog = load_catalog([ROOT / "catalog.yaml", moved, ROOT / "catalogs" / "davis_paste.yaml", split], data_dir=tmp_path / "data")
+    with pytest.raises(InputDataError, match=re.escape(str(tmp_path / "no_davis" / "JPEGImages" / "480p" / "camel"))):
+        Pipeline(catalog).plan(stage="gmm_train")  # the composite's root is its background's: one setting
+    assert is_pasted(catalog.sequences["paste_camel__dog"]) and not is_synthetic(catalog.sequences["paste_camel__dog"])
+    assert not is_pasted(catalog.sequences["davis_camel"]) and not is_pasted(catalog.sequences["toy_val_1"])

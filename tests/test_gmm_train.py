@@ -16,6 +16,7 @@ from ggd_flow.motion.clips import (
     augment_clip,
     crop_clip,
     clip_frames,
+    draw_sequence,
     fed_back_prior,
     perturbed_prior,
     queue_indices,
@@ -400,3 +401,30 @@ def test_early_stopping_keeps_the_best_of_its_metric():
     assert (by_j.best["step"], by_j.best["score"], by_j.stale) == (2, 0.6, 1)
     with pytest.raises(KeyError, match=r"early stopping on 'JF', but validation returned only \['J'\]"):
         EarlyStopping(metric="JF").evaluate(model, lambda _: {"J": 0.5}, 0.0)
+
+
+def test_paste_fraction_draws_composites_at_that_share_and_changes_nothing_without_them():
+    real = [dataclasses.replace(synthetic_sequence(f"real{i}", 10, i), synthetic=False) for i in range(2)]
+    pasted = [dataclasses.replace(synthetic_sequence(f"paste{i}", 10, 10 + i), synthetic=False, pasted=True) for i in range(6)]
+    toy = [dataclasses.replace(synthetic_sequence("toy", 10, 20), synthetic=True)]
+    mixed = real + pasted + toy
+
+    def share(fraction: float, sequences=mixed, draws: int = 4000) -> float:
+        rng = np.random.default_rng(0)
+        names = [draw_sequence(sequences, 0.4, rng, fraction).name for _ in range(draws)]
+        real_draws = [n for n in names if n != "toy"]
+        assert abs(len(real_draws) / draws - 0.6) < 0.03  # the toy share is untouched
+        return sum(n.startswith("paste") for n in real_draws) / len(real_draws)
+
+    assert abs(share(-1.0) - 0.75) < 0.03  # by length: 6 of 8 equal-length real sequences
+    assert abs(share(1 / 3) - 1 / 3) < 0.03 and share(0.0) == 0.0 and share(1.0) == 1.0
+    # Without composites the fraction draws nothing: the stream is that of a run without the option.
+    plain = real + toy
+
+    def stream(*fraction: float) -> list[str]:
+        rng = np.random.default_rng(5)
+        return [draw_sequence(plain, 0.4, rng, *fraction).name for _ in range(50)]
+
+    assert stream(-1.0) == stream(0.5) == stream() and len(set(stream())) == 3
+    with pytest.raises(CatalogError, match="gmm.paste_fraction is 1.5"):
+        TrainConfig(paste_fraction=1.5)

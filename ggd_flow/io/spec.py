@@ -162,6 +162,17 @@ class IngestConfig:
         return cls(resolution=resolution, assoc_max_dt=float(max_dt), skip_bad_frames=skip)
 
 
+def davis_root(entry: dict, sequences: dict) -> str | None:
+    """The DAVIS root a ``davis`` catalog entry reads: its ``path``, or for a pasted composite without one
+    the ``path`` of the catalog's ``davis_<sequence>`` entry (``sequences``: the catalog's entries); None
+    when neither is there."""
+    if entry.get("path"):
+        return str(entry["path"])
+    if entry.get("paste") is None:
+        return None
+    return (sequences.get(f"davis_{entry.get('sequence')}") or {}).get("path") or None
+
+
 def _absolute(value: str, folder: Path) -> str:
     path = Path(os.path.expanduser(value))
     return str(path if path.is_absolute() else (folder / path).resolve())

@@ -128,12 +128,17 @@ def perturbed_prior(previous: np.ndarray, rng: np.random.Generator, config: Trai
     return np.clip(prior, 0.0, 1.0).astype(np.float32)
 
 
-def draw_sequence(sequences: Sequence[TrainingSequence], toy_fraction: float, rng: np.random.Generator) -> TrainingSequence:
+def draw_sequence(sequences: Sequence[TrainingSequence], toy_fraction: float, rng: np.random.Generator,
+                  paste_fraction: float = -1.0) -> TrainingSequence:
     """A toy sequence with probability ``toy_fraction`` (when there are both kinds), else a real one;
-    within the kind in proportion to length, so every frame is equally likely."""
+    among the real ones a pasted composite with probability ``paste_fraction`` when it is >= 0 and there
+    are both kinds; within the pool in proportion to length, so every frame is equally likely."""
     toy = [s for s in sequences if s.synthetic]
     real = [s for s in sequences if not s.synthetic]
     pool = toy if toy and (not real or rng.random() < toy_fraction) else real
+    pasted = [s for s in pool if s.pasted]
+    if paste_fraction >= 0 and pasted and len(pasted) < len(pool):
+        pool = pasted if rng.random() < paste_fraction else [s for s in pool if not s.pasted]
     lengths = np.array([len(s) for s in pool], np.float64)
     return pool[int(rng.choice(len(pool), p=lengths / lengths.sum()))]
 
@@ -149,7 +154,7 @@ def sample_batch(
     clip's first frame) and ``history``: the ``feedback_steps - 1`` earlier frames in order, each a
     dict of current/queue/cues and ``valid [B]`` (False for frames before the sequence start)."""
     rng = np.random.default_rng([config.seed, step])
-    sequence = draw_sequence(sequences, config.toy_fraction, rng)
+    sequence = draw_sequence(sequences, config.toy_fraction, rng, config.paste_fraction)
     steps = config.feedback_steps if model_config.mask_feedback else 1
     # drawn only when cropping is on, so that without it the stream (and a trained model) is unchanged
     crop = config.crop_prob > 0 and rng.random() < config.crop_prob

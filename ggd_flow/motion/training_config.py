@@ -81,6 +81,10 @@ class TrainConfig:
     one per batch (a batch shares a grid), the same for rows and columns."""
     toy_fraction: float = 0.4
     """Fraction of clips drawn from synthetic toy sequences (when there are any)."""
+    paste_fraction: float = -1.0
+    """Fraction of the real clips drawn from pasted composites (DAVIS entries with ``paste:``) when there are
+    both kinds; negative (the default): composites are real sequences like any other, drawn in proportion
+    to length, with no extra random draw (so a run without composites is unchanged)."""
     target_scale: float = 0.5
     """Losses are computed on masks resized to this fraction of the frame size (speed)."""
     prior_drop: float = 0.2
@@ -110,6 +114,8 @@ class TrainConfig:
         if not 0 < self.cue_gain_min <= self.cue_gain_max:
             raise CatalogError(f"gmm.cue_gain_min is {self.cue_gain_min} and gmm.cue_gain_max {self.cue_gain_max}; "
                                "use 0 < min <= max (1 and 1: no gain)")
+        if self.paste_fraction > 1:
+            raise CatalogError(f"gmm.paste_fraction is {self.paste_fraction}; use a fraction in [0, 1], or -1 (by length)")
         if not 0 <= self.crop_prob <= 1 or not 0 < self.crop_min_fraction <= 1:
             raise CatalogError(f"gmm.crop_prob is {self.crop_prob} and gmm.crop_min_fraction {self.crop_min_fraction}; "
                                "use a probability in [0, 1] and a fraction in (0, 1]")

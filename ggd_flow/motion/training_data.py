@@ -28,6 +28,8 @@ class TrainingSequence:
     cue: object | None = None  # [N, H', W', K] float32, or None for a features-only model
     synthetic: bool = False
     """True for toy sequences (drawn with probability ``toy_fraction``)."""
+    pasted: bool = False
+    """True for copy-paste composites of real sequences (a DAVIS entry with ``paste:``; ``paste_fraction``)."""
     frames: object | None = None  # [N, H, W, 3] uint8 RGB; needed only to train the pixel refiner
     residual: object | None = None  # [N, H, W, 2] ego-motion residual in pixels (03_flow); refiner only
     flow: object | None = None  # [N, H, W, 2] flow t-1 -> t in pixels (03_flow); refiner memory only
@@ -57,6 +59,11 @@ class TrainingSequence:
 def is_synthetic(entry: Mapping) -> bool:
     """Whether a catalog sequence entry is a synthetic toy sequence (drawn with ``toy_fraction``)."""
     return entry.get("source") == "toy"
+
+
+def is_pasted(entry: Mapping) -> bool:
+    """Whether a catalog sequence entry is a copy-paste composite of real sequences (``paste_fraction``)."""
+    return entry.get("source") == "davis" and entry.get("paste") is not None
 
 
 def training_datasets(refine: bool) -> tuple[str, ...]:
@@ -138,6 +145,7 @@ def load_training_sequence(
     synthetic: bool,
     use_cue: bool,
     dense_flow: bool = False,
+    pasted: bool = False,
 ) -> TrainingSequence:
     """One sequence's arrays read into memory, after checking they agree on frames, size and grid.
 
@@ -160,6 +168,7 @@ def load_training_sequence(
         masks=np.asarray(masks[:], bool),
         cue=np.asarray(flow["cue"][:], np.float32) if use_cue else None,
         synthetic=synthetic,
+        pasted=pasted,
         frames=np.asarray(frames[:]) if pixels else None,
         residual=np.asarray(flow["residual"][:]) if pixels else None,
         flow=np.asarray(flow["flow"][:]) if dense_flow else None,
