@@ -77,6 +77,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from ggd_flow.engine.catalog import load_catalog  # noqa: E402
 from ggd_flow.errors import CatalogError  # noqa: E402
+from ggd_flow.io.spec import pasted_sequences  # noqa: E402
 from ggd_flow.metrics.masks import sequence_scores  # noqa: E402
 from ggd_flow.motion.gmm import GMM  # noqa: E402
 from ggd_flow.motion.infer import (  # noqa: E402
@@ -148,11 +149,11 @@ def composite_sources(catalog, names: list[str]) -> dict[str, frozenset[str]]:
     """Composite name -> the DAVIS catalog names its background and pasted objects come from (its entry)."""
     sources = {}
     for name in names:
-        entry = catalog.sequences.get(name) or {}
-        if entry.get("source") != "davis" or not entry.get("paste"):
+        parts = pasted_sequences(catalog.sequences.get(name) or {})
+        if not parts:
             raise ValueError(f"--paste-train {name}: not a pasted DAVIS composite of the catalog "
                              "(add catalogs/davis_paste.yaml, or entries with a 'paste:' key)")
-        sources[name] = frozenset(f"davis_{seq}" for seq in [entry["sequence"], *entry["paste"]["objects"]])
+        sources[name] = frozenset(f"davis_{seq}" for seq in parts)
     return sources
 
 

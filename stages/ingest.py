@@ -43,30 +43,27 @@ def _generated(spec: "SequenceSpec") -> bool:
     return spec.source == "toy" and spec.path is None
 
 
-def _pasted_sources(spec: "SequenceSpec") -> list["SequenceSpec"]:
-    """A DAVIS entry with ``paste:``: the DAVIS sequences it is made of (background first); else none."""
-    from dataclasses import replace
-
-    if spec.source != "davis" or spec.paste is None:
-        return []
-    return [spec] + [replace(spec, sequence=name) for name in spec.paste["objects"]]
-
-
 def source_files(ctx: StepContext) -> list[Path]:
     """Raw files that define the frames. A generated toy sequence has none: its catalog entry
     (in the fingerprint through ``reads_sequence_config``) determines it. A pasted DAVIS composite
     has the files of its background and object sequences."""
+    from dataclasses import replace
+
     from ggd_flow.io.sources import raw_files
+    from ggd_flow.io.spec import pasted_sequences
 
     spec = _sequence_spec(ctx)
     if _generated(spec):
         return []
-    return sorted({f for part in _pasted_sources(spec) or [spec] for f in raw_files(part)})
+    parts = [replace(spec, sequence=name) for name in pasted_sequences(ctx.sequence)] or [spec]
+    return sorted({f for part in parts for f in raw_files(part)})
 
 
 def generator_version(ctx: StepContext) -> str | None:
     """A generated toy sequence or pasted composite changes with its generator's version: re-ingest then."""
-    if ctx.sequence.get("source") == "davis" and ctx.sequence.get("paste") is not None:
+    from ggd_flow.io.spec import pasted_sequences
+
+    if pasted_sequences(ctx.sequence):
         from ggd_flow.io.composite import GENERATOR_VERSION as COMPOSITE_VERSION
 
         return f"composite {COMPOSITE_VERSION}"

@@ -162,6 +162,14 @@ class IngestConfig:
         return cls(resolution=resolution, assoc_max_dt=float(max_dt), skip_bad_frames=skip)
 
 
+def pasted_sequences(entry: dict) -> list[str]:
+    """The DAVIS sequences a pasted composite's catalog entry is made of, background first (its
+    ``sequence``, then ``paste.objects``); empty for any other entry."""
+    if entry.get("source") != "davis" or not isinstance(entry.get("paste"), dict):
+        return []
+    return [str(entry.get("sequence")), *map(str, entry["paste"].get("objects") or [])]
+
+
 def davis_root(entry: dict, sequences: dict) -> str | None:
     """The DAVIS root a ``davis`` catalog entry reads: its ``path``, or for a pasted composite without one
     the ``path`` of the catalog's ``davis_<sequence>`` entry (``sequences``: the catalog's entries); None

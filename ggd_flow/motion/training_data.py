@@ -13,6 +13,7 @@ from typing import Iterator, Mapping, Sequence
 import numpy as np
 
 from ggd_flow.errors import CatalogError, InputDataError
+from ggd_flow.io.spec import pasted_sequences
 
 TRAINING_FLOW_KEYS = ("preset", "dis_finest_scale", "dis_patch_size", "dis_patch_stride", "ego_motion")
 """Flow-artifact attributes a checkpoint records (None: the preset's value, or an artifact older than the key)."""
@@ -63,7 +64,7 @@ def is_synthetic(entry: Mapping) -> bool:
 
 def is_pasted(entry: Mapping) -> bool:
     """Whether a catalog sequence entry is a copy-paste composite of real sequences (``paste_fraction``)."""
-    return entry.get("source") == "davis" and entry.get("paste") is not None
+    return bool(pasted_sequences(dict(entry)))
 
 
 def training_datasets(refine: bool) -> tuple[str, ...]:
