@@ -146,7 +146,7 @@ params:
       seed: ${gmm.seed}      # seed of initialisation and crops
   masks:
     model: shipped           # shipped (ggd_flow/motion/weights/gmm_<backbone>.pt) | trained (data/models/gmm/<backbone>.pt, runs gmm_train)
-    dilation_radius: 2       # disk radius (pixels) for dilating the Otsu mask
+    dilation_radius: 1       # disk radius (pixels) for dilating the Otsu mask (2 until 2026-12-24; docs/gmm.md, "The dilation radius")
     queue_padding: first     # the GMM's queue before frame 0: first (frame 0, then with frame 1's cue) | zeros (as trained; docs/gmm.md)
     refiner_reach: 7         # the refined mask stays within this many pixels of the GMM's own mask (null: unconstrained)
     refiner_regions: true    # keep each region of the refined mask that reaches into that support whole; false: only its pixels within the reach

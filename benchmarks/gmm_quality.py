@@ -172,6 +172,8 @@ def add_fold_model_arguments(parser: argparse.ArgumentParser, cv_dir_required: b
     parser.add_argument("--variant", default="gmm (default)")
     parser.add_argument("--folds", type=int, default=7)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--params", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="catalog parameters, as ggd-flow's --params (e.g. masks.dilation_radius=0)")
 
 
 def fold_model_setup(args: argparse.Namespace) -> tuple:
@@ -179,7 +181,7 @@ def fold_model_setup(args: argparse.Namespace) -> tuple:
     :func:`add_fold_model_arguments`."""
     torch.set_num_threads(args.threads)
     catalogs = args.catalog or ["catalogs/davis.yaml", "catalogs/masks_protocol.yaml"]
-    catalog = load_catalog([Path("catalog.yaml"), *map(Path, catalogs)], data_dir=Path(args.data_dir))
+    catalog = load_catalog([Path("catalog.yaml"), *map(Path, catalogs)], args.params, data_dir=Path(args.data_dir))
     return catalog, MasksConfig.from_params(catalog.params_for(None)["masks"])
 
 

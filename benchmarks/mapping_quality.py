@@ -5,7 +5,8 @@
 For every sequence (catalogs/tracking.yaml; by default the toy test sequences, which no mapping setting was
 chosen on) and every variant (the catalog's mapping parameters with the changes in VARIANTS), the real
 pipeline runs through ``evaluate`` in the data directory: everything up to ``track`` is cached and shared, only
-``map`` and ``evaluate`` re-run per variant. Each row is read from ``07_eval/{seq}.parquet`` right after its
+``map`` and ``evaluate`` re-run per variant (``masks`` and ``track`` too for the masks variants of OTHER_VARIANTS,
+which run only when ``--variants`` names them). Each row is read from ``07_eval/{seq}.parquet`` right after its
 run. The full method runs last, so the data directory ends with its outputs (of the last seed). With ``--seeds``
 every variant maps each sequence once per mapper seed (``mapping.seed``: sampling, view order, the uncertainty
 MLP's initial weights), and the table gives the mean and the standard deviation over the seeds; mapping is chaotic
@@ -41,6 +42,9 @@ VARIANTS = {  # the paper's ablations (Table III), one change each
     "w/o masks": ["mapping.masks=none"],
     "full": [],
 }
+OTHER_VARIANTS = {  # not the paper's; run only when named
+    f"masks dilation r = {radius}": [f"masks.dilation_radius={radius}"] for radius in (0, 1, 2, 3)
+}
 
 
 def run_variant(data_dir: Path, seq: str, overrides: list[str]) -> dict:
@@ -63,7 +67,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-dir", type=Path, default=ROOT / "data")
     parser.add_argument("--seq", nargs="+", default=list(TEST_SEQUENCES))
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=[*VARIANTS, *OTHER_VARIANTS],
+                        help="default: the paper's ablations and the full method")
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
                         help="mapper seeds (mapping.seed): every variant runs once per seed (default: the catalog's seed)")
     args = parser.parse_args()
@@ -73,7 +78,7 @@ def main() -> int:
     for seed in seeds:  # seeds outermost: an interrupted run has whole tables for the seeds it finished
         for seq in args.seq:
             for name in variants:
-                overrides = VARIANTS[name] + ([f"mapping.seed={seed}"] if seed is not None else [])
+                overrides = {**VARIANTS, **OTHER_VARIANTS}[name] + ([f"mapping.seed={seed}"] if seed is not None else [])
                 row = results[(name, seq, seed)] = run_variant(args.data_dir, seq, overrides)
                 print(f"{seq:16s} {name:20s} seed {'-' if seed is None else seed} PSNR {row['psnr_static_db']:.2f} dB  "
                       f"SSIM {row['ssim_static']:.3f}  map {row['map_wall_s']:.0f} s", flush=True)

@@ -56,6 +56,13 @@ def parse_variant(text: str) -> tuple[str, dict]:
     return name, overrides
 
 
+def variant_config(masks_params: dict, text: str) -> tuple[str, MasksConfig]:
+    """A ``--variants`` entry over the catalog's ``masks:`` block -> (its name, the whole masks settings),
+    unknown keys an error; the stage's dilation radius is ``config.dilation_radius``, the rest its options."""
+    name, overrides = parse_variant(text)
+    return name, MasksConfig.from_params({**masks_params, **overrides})
+
+
 def frame_rows(predictions, truth) -> list[dict]:
     """One row per frame: masked share, whether the rule empties it, and with ``truth`` ``[N, H, W]``
     bool (or None) its J, boundary F and false-positive share."""
@@ -120,15 +127,15 @@ def main() -> None:
 
     tables, summaries = [], []
     for text in args.variants:
-        name, overrides = parse_variant(text)
-        options = MasksConfig.from_params({**params["masks"], **overrides}).inference_options()
+        name, config = variant_config(params["masks"], text)
+        options = config.inference_options()
         for seq in chosen:
             def load(dataset: str):
                 return catalog.dataset(dataset, seq).load()
 
             truth = load("gt_masks") if seq in movers else None
             predictions = predict_stored_sequence(model, refiner, load("frames"), load("features"), load("flow"),
-                                                  params["masks"]["dilation_radius"], options=options)
+                                                  config.dilation_radius, options=options)
             table = pd.DataFrame(frame_rows(predictions, truth)).assign(variant=name, sequence=seq)
             paused = paused_frames(toy_folder(catalog.data_dir, seq) / MOVERS_FILE, len(table)) if truth is not None else None
             if paused is not None:

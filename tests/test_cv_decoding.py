@@ -14,7 +14,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 from cv_decoding import averaged_logits, decoding_scores, hysteresis, stage_decision  # noqa: E402
-from gmm_quality import add_fold_model_arguments, chosen_folds, evenly_spaced, fold_checkpoint, per_sequence_file  # noqa: E402
+from gmm_quality import add_fold_model_arguments, chosen_folds, evenly_spaced, fold_checkpoint, fold_model_setup, per_sequence_file  # noqa: E402
 from ggd_flow.motion.gmm import GMM, GMMConfig, stream_logits  # noqa: E402
 from ggd_flow.motion.infer import decode_logits, predict_sequence  # noqa: E402
 
@@ -107,3 +107,14 @@ def test_a_missing_fold_checkpoint_names_the_run_that_makes_it(tmp_path, capsys)
     torch.save({"step": 5}, tmp_path / "cv" / "gmm__default__fold3.pt")
     path, checkpoint = fold_checkpoint(args, parser, 3)
     assert path.name == "gmm__default__fold3.pt" and checkpoint == {"step": 5}
+
+
+def test_params_set_the_masks_settings_the_fold_models_are_scored_with(tmp_path, monkeypatch):
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # the benchmarks read catalog.yaml from the project root
+    parser = argparse.ArgumentParser()
+    add_fold_model_arguments(parser)
+    base = ["--data-dir", str(tmp_path), "--cv-dir", str(tmp_path / "cv")]
+    _, defaults = fold_model_setup(parser.parse_args(base))
+    _, changed = fold_model_setup(parser.parse_args([*base, "--params", "masks.dilation_radius=3", "masks.refiner_reach=null"]))
+    assert defaults.dilation_radius == 1 and defaults.refiner_reach == 7
+    assert changed.dilation_radius == 3 and changed.refiner_reach is None

@@ -95,7 +95,7 @@ def test_masks_artifact_matches_frames(trained):
     assert np.isfinite(prob).all() and prob.min() >= 0 and prob.max() <= 1
     attrs = dict(masks.attrs)
     assert attrs["queue_length"] == 3 and attrs["model"] == "trained" and len(attrs["model_sha256"]) == 64
-    assert attrs["dilation_radius"] == 2 and attrs["causal"] is True and attrs["pixel_refiner"] is True
+    assert attrs["dilation_radius"] == 1 and attrs["causal"] is True and attrs["pixel_refiner"] is True
     assert attrs["queue_padding"] == "first" and attrs["refiner_reach"] == 7 and attrs["refiner_regions"]  # the catalog's start settings
     assert attrs["threshold_rule"] == describe_rule()  # derived from the post-processing constants
 

@@ -303,7 +303,7 @@ def test_gmm_block_is_sorted_into_its_sections():
     assert params.refiner.width == 12 and params.refiner.dilations == (1, 3) and params.refiner_training.steps == 5
     assert params.datasets == ("features", "flow", "gt_masks", "frames") and not params.uses_dense_flow
     defaults = GMMTrainingParams.from_params(SPLIT)  # defaults live in the dataclasses, not in the stage
-    assert defaults.use_cue and defaults.val_dilation_radius == 2 and defaults.model_config(4) == GMMConfig(feature_dim=4)
+    assert defaults.use_cue and defaults.val_dilation_radius == 1 and defaults.model_config(4) == GMMConfig(feature_dim=4)
 
 
 def test_gmm_block_names_unknown_and_bad_keys():

@@ -7,12 +7,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+from ggd_flow.errors import CatalogError  # noqa: E402
 from ggd_flow.metrics.masks import boundary_f_measure, jaccard  # noqa: E402
 from ggd_flow.motion.infer import FramePrediction  # noqa: E402
-from masks_start import frame_rows, paused_frames  # noqa: E402
+from masks_start import frame_rows, paused_frames, variant_config  # noqa: E402
 
 
 def test_a_frame_is_paused_when_a_visible_mover_stands_still(tmp_path):
@@ -37,3 +39,13 @@ def test_frame_rows_score_j_f_and_false_positives_per_frame():
     assert rows[0]["J"] == jaccard(mask, truth[0]) and rows[0]["F"] == boundary_f_measure(mask, truth[0])
     assert rows[0]["FP"] == 10 / 400 and rows[1]["J"] == 0.0 and rows[1]["F"] == 0.0 and rows[1]["empty"]
     assert "J" not in frame_rows([FramePrediction(prob, mask)], None)[0]  # a static scene: no truth
+
+
+def test_a_variant_sets_every_masks_key_the_dilation_radius_included():
+    catalog_masks = {"model": "shipped", "dilation_radius": 1, "queue_padding": "first", "refiner_reach": 7}
+    name, config = variant_config(catalog_masks, "wide:dilation_radius=3,refiner_reach=null")
+    assert name == "wide" and config.dilation_radius == 3 and config.refiner_reach is None
+    assert config.queue_padding == "first" and config.inference_options().refiner_reach is None
+    assert variant_config(catalog_masks, "default:")[1].dilation_radius == 1
+    with pytest.raises(CatalogError, match="dilation_radus"):
+        variant_config(catalog_masks, "typo:dilation_radus=0")

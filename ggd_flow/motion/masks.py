@@ -38,8 +38,10 @@ class MasksConfig:
 
     model: str = "shipped"
     """shipped: ``ggd_flow/motion/weights/gmm_<backbone>.pt``; trained: the ``gmm_train`` stage's model."""
-    dilation_radius: int = 2
-    """Disk radius (pixels) the Otsu mask is dilated by."""
+    dilation_radius: int = 1
+    """Disk radius (pixels) the Otsu mask is dilated by: a margin around the mover for tracking and mapping.
+    Chosen on validation (docs/gmm.md, "The dilation radius"): 1 scores higher J and F than 2 and tracks
+    and maps the same."""
     queue_padding: str = "first"
     """What the GMM's queue holds before the sequence start: first (frame 0, with frame 1's cue from
     frame 1 on: the past looks like a scene that stood still) | zeros (as in training, the paper's).

@@ -195,7 +195,7 @@ class GMMTrainingParams:
     """Optimisation of the GMM."""
     use_cue: bool = True
     """True: the 2-channel ego-motion residual cue is a model input; False: the paper's features-only model."""
-    val_dilation_radius: int = 2
+    val_dilation_radius: int = 1
     """Dilation radius of the masks scored for early stopping (the catalog links it to ``masks.dilation_radius``)."""
     refine: bool = False
     """Train the pixel refiner after the GMM (the catalog turns it on)."""
