@@ -55,7 +55,8 @@ def cached(model: GMM, features: torch.Tensor, cues: torch.Tensor) -> None:
 FRAME_HW = (GRID[0] * PATCH, GRID[1] * PATCH)
 
 
-STAGE_OPTIONS = MasksConfig().inference_options()
+STAGE_SETTINGS = MasksConfig()
+STAGE_OPTIONS = STAGE_SETTINGS.inference_options()
 """The masks stage's defaults (queue padding, refiner reach: the GMM's own Otsu and a dilation more per frame)."""
 
 
@@ -67,7 +68,7 @@ def full_path(model: GMM, features: torch.Tensor, cues: torch.Tensor, refiner: M
               frames: np.ndarray | None = None, residuals: np.ndarray | None = None, flows: np.ndarray | None = None,
               options: InferenceOptions = STAGE_OPTIONS) -> None:
     for _ in predict_sequence(model, features.numpy(), None if cues is None else cues.numpy(), FRAME_HW,
-                              dilation_radius=2, refiner=refiner, frames=frames, residuals=residuals, flows=flows,
+                              dilation_radius=STAGE_SETTINGS.dilation_radius, refiner=refiner, frames=frames, residuals=residuals, flows=flows,
                               options=options):
         pass
 
