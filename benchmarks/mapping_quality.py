@@ -45,6 +45,7 @@ VARIANTS = {  # the paper's ablations (Table III), one change each
 OTHER_VARIANTS = {  # not the paper's; run only when named
     f"masks dilation r = {radius}": [f"masks.dilation_radius={radius}"] for radius in (0, 1, 2, 3)
 }
+ALL_VARIANTS = {**VARIANTS, **OTHER_VARIANTS}
 
 
 def run_variant(data_dir: Path, seq: str, overrides: list[str]) -> dict:
@@ -67,7 +68,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-dir", type=Path, default=ROOT / "data")
     parser.add_argument("--seq", nargs="+", default=list(TEST_SEQUENCES))
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=[*VARIANTS, *OTHER_VARIANTS],
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(ALL_VARIANTS),
                         help="default: the paper's ablations and the full method")
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
                         help="mapper seeds (mapping.seed): every variant runs once per seed (default: the catalog's seed)")
@@ -78,7 +79,7 @@ def main() -> int:
     for seed in seeds:  # seeds outermost: an interrupted run has whole tables for the seeds it finished
         for seq in args.seq:
             for name in variants:
-                overrides = {**VARIANTS, **OTHER_VARIANTS}[name] + ([f"mapping.seed={seed}"] if seed is not None else [])
+                overrides = ALL_VARIANTS[name] + ([f"mapping.seed={seed}"] if seed is not None else [])
                 row = results[(name, seq, seed)] = run_variant(args.data_dir, seq, overrides)
                 print(f"{seq:16s} {name:20s} seed {'-' if seed is None else seed} PSNR {row['psnr_static_db']:.2f} dB  "
                       f"SSIM {row['ssim_static']:.3f}  map {row['map_wall_s']:.0f} s", flush=True)

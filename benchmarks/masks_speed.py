@@ -68,8 +68,8 @@ def full_path(model: GMM, features: torch.Tensor, cues: torch.Tensor, refiner: M
               frames: np.ndarray | None = None, residuals: np.ndarray | None = None, flows: np.ndarray | None = None,
               options: InferenceOptions = STAGE_OPTIONS) -> None:
     for _ in predict_sequence(model, features.numpy(), None if cues is None else cues.numpy(), FRAME_HW,
-                              dilation_radius=STAGE_SETTINGS.dilation_radius, refiner=refiner, frames=frames, residuals=residuals, flows=flows,
-                              options=options):
+                              dilation_radius=STAGE_SETTINGS.dilation_radius, refiner=refiner, frames=frames,
+                              residuals=residuals, flows=flows, options=options):
         pass
 
 
